@@ -1,0 +1,78 @@
+"""Generalisation error from the calibration data alone: leave-one-out and k-fold cross-validation.
+
+Each fold identifies on the training poses and predicts the held-out ones; the per-pose held-out
+errors are kept so two models can be compared *paired* on the same poses (the difference of their
+errors has a much smaller standard error than either error alone). Model selection uses only
+these numbers — never validation poses.
+
+A ``prepare`` callable may rebuild the problem from the training poses (e.g. to fit the nominal
+base pose X_MB inside each fold, so the held-out pose never leaks into the set-up).
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable
+
+import numpy as np
+
+from drake_calib.estimation.problem import CalibrationProblem
+from drake_calib.estimation.solvers import identify
+from drake_calib.model.poses import pose_residual
+
+
+@dataclasses.dataclass
+class CrossValidation:
+    folds: int
+    position_mm: np.ndarray   # (N,) held-out position error per pose
+    angle_deg: np.ndarray     # (N,) held-out geodesic angle error per pose
+    converged: int            # folds whose identification converged
+
+    def _stat(self, v):
+        return {"mean": float(v.mean()), "se": float(v.std(ddof=1) / np.sqrt(len(v))),
+                "rms": float(np.sqrt(np.mean(v**2))), "max": float(v.max())}
+
+    def to_dict(self) -> dict:
+        return {"folds": self.folds, "converged_folds": self.converged,
+                "position_mm": self._stat(self.position_mm), "angle_deg": self._stat(self.angle_deg)}
+
+
+def fold_indices(n: int, k: int | None, seed: int = 0) -> list[np.ndarray]:
+    """Held-out index sets: leave-one-out when k is None or ≥ n, else k shuffled folds."""
+    if k is None or k >= n:
+        return [np.array([i]) for i in range(n)]
+    if k < 2:
+        raise ValueError("k-fold cross-validation needs k ≥ 2")
+    perm = np.random.default_rng(seed).permutation(n)
+    return [np.sort(f) for f in np.array_split(perm, k)]
+
+
+def cross_validate(problem: CalibrationProblem, *, k: int | None = None, seed: int = 0,
+                   prepare: Callable[[CalibrationProblem], CalibrationProblem] | None = None,
+                   **identify_kwargs) -> CrossValidation:
+    """Held-out errors of every pose (see module docstring)."""
+    n = problem.num_poses
+    pos = np.full(n, np.nan)
+    ang = np.full(n, np.nan)
+    ok = 0
+    folds = fold_indices(n, k, seed)
+    for held in folds:
+        train = np.setdiff1d(np.arange(n), held)
+        sub = problem.subset(train)
+        if prepare is not None:
+            sub = prepare(sub)
+        res = identify(sub, **identify_kwargs)
+        ok += res.status == "converged"
+        X_pred = sub.model.poses(problem.q[held], res.e)
+        r = pose_residual(X_pred, problem.X_meas[held])
+        pos[held] = np.linalg.norm(r[:, :3], axis=1) * 1e3
+        ang[held] = np.degrees(np.linalg.norm(r[:, 3:], axis=1))
+    return CrossValidation(folds=len(folds), position_mm=pos, angle_deg=ang, converged=ok)
+
+
+def paired_gain(base: CrossValidation, other: CrossValidation) -> dict:
+    """Mean reduction of the held-out position error of ``other`` against ``base``, with its
+    paired standard error and the ratio gain/se (significant when > 2)."""
+    d = base.position_mm - other.position_mm
+    se = float(d.std(ddof=1) / np.sqrt(len(d)))
+    mean = float(d.mean())
+    return {"gain_mm": mean, "se_mm": se, "z": mean / se if se > 0 else float("inf")}

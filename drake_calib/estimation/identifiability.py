@@ -1,0 +1,169 @@
+"""Which parameters a set of configurations can identify, and how well.
+
+Works on the scaled, weighted Jacobian of a :class:`CalibrationProblem` (columns in display units,
+mm and deg, rows divided by the noise). Reports:
+
+* singular values, numerical rank, condition number of the identifiable directions;
+* the null space written as readable combinations (``base_z − d1``, ``d2 − d4``): a reduced row
+  echelon form of the null-space basis, pivots taken in parameter order;
+* the identifiable combination of every dependent group (``base_z + d1``, ``d2 + d3 + d4``: the
+  sums the study's Table 8 lists);
+* a maximal identifiable subset (column-pivoted QR), and the observability indices O1–O5 of
+  Sun & Hollerbach (1997) on that subset;
+* parameter correlations of the identifiable subset.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import scipy.linalg
+
+RANK_TOL = 1e-5  # singular values below RANK_TOL · σ_max count as zero
+COEF_TOL = 1e-3  # combination coefficients below this (relative) are dropped when printed
+
+
+@dataclasses.dataclass
+class Identifiability:
+    names: list[str]
+    singular_values: np.ndarray       # of the scaled Jacobian of the free columns
+    rank: int
+    free: np.ndarray                  # (P,) bool: columns analysed
+    identifiable: np.ndarray          # (P,) bool: a maximal identifiable subset
+    null_combinations: list[dict]     # [{name: coefficient}] readable null directions
+    group_sums: list[dict]            # [{name: coefficient}] identifiable combination per group
+    condition_number: float           # σ_max / σ_rank of the identifiable directions
+    observability: dict               # O1 … O5 on the identifiable subset
+    correlations: np.ndarray          # (k, k) of the identifiable subset
+
+    @property
+    def num_free(self) -> int:
+        return int(self.free.sum())
+
+    def summary(self) -> str:
+        lines = [f"rank {self.rank} of {self.num_free} free parameters; condition number of the "
+                 f"identifiable directions {self.condition_number:.4g}",
+                 "dependent combinations (act identically, only their complement is identifiable):"]
+        lines += [f"  {format_combination(c)}" for c in self.null_combinations] or ["  none"]
+        lines.append("identifiable sums of dependent groups: "
+                     + (", ".join(format_combination(c) for c in self.group_sums) or "none"))
+        lines.append("observability: " + ", ".join(f"{k} {v:.4g}" for k, v in self.observability.items()))
+        return "\n".join(lines)
+
+    def to_dict(self) -> dict:
+        return {"rank": self.rank, "free": self.num_free,
+                "condition_number": self.condition_number,
+                "singular_values": [float(s) for s in self.singular_values],
+                "dependent_combinations": [format_combination(c) for c in self.null_combinations],
+                "identifiable_sums": [format_combination(c) for c in self.group_sums],
+                "identifiable_subset": [n for n, b in zip(self.names, self.identifiable) if b],
+                "observability": self.observability}
+
+
+def format_combination(combo: dict) -> str:
+    """``{'base_z': 1, 'd1': -1}`` → ``'base_z − d1'``; non-unit coefficients printed."""
+    out = ""
+    for i, (name, c) in enumerate(combo.items()):
+        sign = "−" if c < 0 else "+"
+        mag = abs(c)
+        term = name if abs(mag - 1) < 1e-6 else f"{mag:.4g}·{name}"
+        out += (("−" if c < 0 else "") + term) if i == 0 else f" {sign} {term}"
+    return out
+
+
+def observability_indices(s: np.ndarray, m: int) -> dict:
+    """O1–O5 (Sun & Hollerbach) from the singular values s of an m-row Jacobian."""
+    s = np.asarray(s, float)
+    n = len(s)
+    return {"O1": float(np.exp(np.mean(np.log(s))) / np.sqrt(m)), "O2": float(s[-1] / s[0]),
+            "O3": float(s[-1]), "O4": float(s[-1] ** 2 / s[0]), "O5": float(1.0 / np.sum(1.0 / s))}
+
+
+def _rref(A: np.ndarray, tol: float = 1e-9) -> np.ndarray:
+    """Reduced row echelon form, pivots in column order (partial pivoting for stability)."""
+    A = A.copy()
+    rows, cols = A.shape
+    r = 0
+    for c in range(cols):
+        if r == rows:
+            break
+        p = r + int(np.argmax(np.abs(A[r:, c])))
+        if abs(A[p, c]) < tol:
+            continue
+        A[[r, p]] = A[[p, r]]
+        A[r] /= A[r, c]
+        for k in range(rows):
+            if k != r:
+                A[k] -= A[k, c] * A[r]
+        r += 1
+    return A[:r]
+
+
+def _combo(vec: np.ndarray, names: list[str]) -> dict:
+    vec = vec / np.max(np.abs(vec))
+    return {names[i]: float(round(v, 6)) for i, v in enumerate(vec) if abs(v) > COEF_TOL}
+
+
+def numerical_rank(s: np.ndarray, rank_tol: float = RANK_TOL) -> int:
+    """Number of singular values above ``rank_tol`` times the largest."""
+    return int(np.sum(s > rank_tol * s[0])) if s.size and s[0] > 0 else 0
+
+
+def analyze(J: np.ndarray, names: list[str], free=None, rank_tol: float = RANK_TOL) -> Identifiability:
+    """Identifiability of the columns ``free`` of a scaled Jacobian J (m, P)."""
+    P = J.shape[1]
+    free = np.ones(P, bool) if free is None else np.asarray(free, bool)
+    cols = np.flatnonzero(free)
+    Jf = J[:, cols]
+    _, s, Vt = np.linalg.svd(Jf, full_matrices=False)
+    rank = numerical_rank(s, rank_tol)
+    null = Vt[rank:].T  # (k_free, n_null)
+    free_names = [names[i] for i in cols]
+
+    null_combos, group_sums = [], []
+    if null.shape[1]:
+        R = _rref(null.T)
+        R[np.abs(R) < 1e-8] = 0.0
+        null_combos = [_combo(row, free_names) for row in R]
+        # groups: parameters connected through shared null directions
+        involved = np.abs(R) > COEF_TOL
+        groups: list[set] = []
+        for row in involved:
+            members = set(np.flatnonzero(row))
+            merged = [g for g in groups if g & members]
+            for g in merged:
+                members |= g
+                groups.remove(g)
+            groups.append(members)
+        for g in sorted(groups, key=min):
+            idx = sorted(g)
+            # identifiable combinations within the group: complement of the null space there
+            Ng = R[:, idx]
+            Ng = Ng[np.any(np.abs(Ng) > COEF_TOL, axis=1)]
+            comp = scipy.linalg.null_space(Ng)
+            for v in _rref(comp.T):
+                group_sums.append(_combo(v, [free_names[i] for i in idx]))
+
+    # maximal identifiable subset by column-pivoted QR
+    _, Rq, piv = scipy.linalg.qr(Jf, mode="economic", pivoting=True)
+    chosen = np.sort(piv[:rank])
+    identifiable = np.zeros(P, bool)
+    identifiable[cols[chosen]] = True
+    s_sub = np.linalg.svd(Jf[:, chosen], compute_uv=False) if rank else np.array([np.nan])
+    cov = np.linalg.pinv(Jf[:, chosen].T @ Jf[:, chosen]) if rank else np.zeros((0, 0))
+    d = np.sqrt(np.clip(np.diag(cov), 1e-300, None))
+    corr = cov / np.outer(d, d) if rank else cov
+    return Identifiability(
+        names=list(names), singular_values=s, rank=rank, free=free, identifiable=identifiable,
+        null_combinations=null_combos, group_sums=group_sums,
+        condition_number=float(s[0] / s[rank - 1]) if rank else float("inf"),
+        observability=observability_indices(s_sub, J.shape[0]) if rank else {},
+        correlations=corr)
+
+
+def combination_vector(combo: dict, names: list[str]) -> np.ndarray:
+    """Coefficient vector (P,) of a combination over the parameter list."""
+    v = np.zeros(len(names))
+    for n, c in combo.items():
+        v[names.index(n)] = c
+    return v

@@ -1,0 +1,183 @@
+"""Identification: nonlinear least squares on a :class:`CalibrationProblem`, five ways.
+
+``method``:
+
+* ``"lm"`` (default, the fastest that agrees with the others) — Levenberg–Marquardt in numpy on
+  the exact Jacobian;
+* ``"mp-lm"`` — a trust-region Gauss–Newton loop whose every step is a small Drake
+  ``MathematicalProgram`` (``Add2NormSquaredCost`` on the linearised residual plus a bounding-box
+  trust region and the parameter bounds), solved by Drake's QP solvers;
+* ``"snopt"`` — the whole nonlinear program (cost ½‖r_w‖², bounds) handed to SNOPT with the exact
+  gradient;
+* ``"scipy"`` — ``scipy.optimize.least_squares`` on the same residual and Jacobian (cross-check);
+* ``"study"`` — the study's own method: LM with forward finite differences over every free
+  parameter, zero start, at most 500 iterations (slow, kept for honest comparison).
+
+``split``: ``"subset"`` (default) estimates a maximal identifiable subset (column-pivoted QR) and
+keeps the dependent parameters at their start values, so unidentifiable directions cannot drift;
+``"min-norm"`` estimates every free parameter with rank-truncated Gauss–Newton steps from zero,
+the even split a damped LM from zero returns (what the study's tables print).
+
+``loss``: ``"linear"``, or a robust per-pose reweighting (``"huber"``, ``"cauchy"``, ``"reject"``)
+by iteratively reweighted least squares on the χ(6) statistic of each pose.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import scipy.optimize
+import scipy.stats
+
+from drake_calib.errors import CalibrationError, InputError
+from drake_calib.estimation.identifiability import analyze, format_combination, numerical_rank
+from drake_calib.estimation.problem import CalibrationProblem
+from drake_calib.estimation.result import IdentificationResult, finish
+from drake_calib.estimation.steps import lm_loop, mp_trust_region_loop, snopt_solve
+
+METHODS = ("lm", "mp-lm", "snopt", "scipy", "study")
+SPLITS = ("subset", "min-norm")
+LOSSES = ("linear", "huber", "cauchy", "reject")
+_CHI6_MEDIAN = float(scipy.stats.chi2.median(6))
+
+
+def structural_rank(problem: CalibrationProblem, samples: int = 60, seed: int = 0) -> int:
+    """Rank of the free columns over random configurations inside the joint limits: what a
+    well-spread pose set identifies. A data set with a lower rank is rank deficient.
+    Cached per model and mask (it depends on nothing else)."""
+    key = (samples, seed, problem.free.tobytes())
+    cache = problem.model.__dict__.setdefault("_structural_rank_cache", {})
+    if key not in cache:
+        cache[key] = _structural_rank(problem, samples, seed)
+    return cache[key]
+
+
+def _structural_rank(problem, samples, seed):
+    t = problem.model.table
+    rng = np.random.default_rng(seed)
+    lo, hi = np.maximum(t.lower, -np.pi), np.minimum(t.upper, np.pi)
+    q = rng.uniform(lo, hi, (samples, t.num_joints))
+    X = problem.model.poses(q)
+    p = CalibrationProblem(problem.model, q, X, problem.sigma_position, problem.sigma_rotation,
+                           free=problem.free)
+    _, J = p.weighted(np.zeros(problem.model.num_parameters))
+    return numerical_rank(np.linalg.svd(J[:, problem.free], compute_uv=False))
+
+
+def identify(problem: CalibrationProblem, *, method: str = "lm", split: str = "subset",
+             loss: str = "linear", loss_threshold: float | None = None, e0=None,
+             max_iterations: int | None = None) -> IdentificationResult:
+    """Identify the parameter errors; the result says how it went (see ``IdentificationResult``)."""
+    if method not in METHODS:
+        raise InputError(f"unknown method {method!r}; choose one of {METHODS}")
+    if split not in SPLITS:
+        raise InputError(f"unknown split {split!r}; choose one of {SPLITS}")
+    if loss not in LOSSES:
+        raise InputError(f"unknown loss {loss!r}; choose one of {LOSSES}")
+    t0 = time.perf_counter()
+    P = problem.model.num_parameters
+    e_start = np.zeros(P) if e0 is None else np.asarray(e0, float).copy()
+    if not np.all(np.isfinite(e_start)):
+        raise CalibrationError("the start values are not finite")
+    N = problem.num_poses
+    rw, Jw = problem.weighted(e_start)
+    if not (np.all(np.isfinite(rw)) and np.all(np.isfinite(Jw))):
+        raise CalibrationError("the residual or Jacobian at the start is not finite")
+    names = problem.model.parameters.names
+    ident = analyze(Jw[: 6 * N], names, problem.free)
+    prior = problem.has_prior() & problem.free
+    if method == "study" or split == "min-norm":
+        estimated, split_used = problem.free.copy(), "min-norm"
+    else:
+        estimated, split_used = (ident.identifiable | prior) & problem.free, "subset"
+    status, message = "converged", ""
+    full = structural_rank(problem)
+    if ident.rank < full:
+        status = "rank_deficient"
+        message = (f"the poses identify only {ident.rank} of the {full} directions a spread pose "
+                   f"set identifies ({N} poses); dependent: "
+                   + ", ".join(format_combination(c) for c in ident.null_combinations))
+    weights = np.ones(N)
+    cost0 = 0.5 * float(rw @ rw)
+    e = e_start
+    its_total = 0
+    for _outer in range(1 if loss == "linear" else 12):
+        e, its, st, msg = _solve(problem, method, e, estimated, split_used == "min-norm",
+                                 ident.rank, weights, max_iterations)
+        its_total += its
+        if st != "converged":
+            status, message = st, msg
+            break
+        if loss == "linear":
+            break
+        new = _robust_weights(problem, e, loss, loss_threshold)
+        if np.allclose(new, weights, atol=1e-3):
+            weights = new
+            break
+        weights = new
+    if status == "converged":
+        rejected = int(np.sum(weights < 0.5))
+        message = message or (f"{method}: converged" + (f"; {rejected} poses down-weighted by the "
+                                                         f"{loss} loss" if rejected else ""))
+    return finish(method, status, message, problem, e, estimated, its_total, cost0, ident,
+                  pose_weights=weights, time_s=time.perf_counter() - t0, split=split_used)
+
+
+def _robust_weights(problem, e, loss, threshold):
+    r = problem.residuals(e) * problem.row_scale()
+    d2 = np.sum(r**2, axis=1)
+    s2 = max(np.median(d2) / _CHI6_MEDIAN, 1e-12)
+    u = np.sqrt(d2 / s2)
+    c = threshold if threshold is not None else {
+        "huber": np.sqrt(scipy.stats.chi2.ppf(0.99, 6)),
+        "cauchy": np.sqrt(scipy.stats.chi2.ppf(0.99, 6)),
+        "reject": np.sqrt(scipy.stats.chi2.ppf(0.999, 6))}[loss]
+    if loss == "huber":
+        return np.where(u <= c, 1.0, c / u)
+    if loss == "cauchy":
+        return 1.0 / (1.0 + (u / c) ** 2)
+    return (u <= c).astype(float)
+
+
+def _solve(problem, method, e_start, estimated, min_norm, rank, weights, max_iterations):
+    """Run one solver on the estimated columns; returns (e, iterations, status, message)."""
+    idx = np.flatnonzero(estimated)
+    s = problem.scales[idx]
+    z0 = e_start[idx] * s
+    lower, upper = problem.lower[idx] * s, problem.upper[idx] * s
+
+    def expand(z):
+        e = e_start.copy()
+        e[idx] = z / s
+        return e
+
+    def fun(z, jac=True):
+        e = expand(z)
+        if not np.all(np.isfinite(e)):
+            raise CalibrationError("non-finite parameters during the solve")
+        rw, Jw = problem.weighted(e, jacobian=jac, row_weights=weights)
+        return rw, (Jw[:, idx] if jac else None)
+
+    if method in ("lm", "study"):
+        jac = "exact" if method == "lm" else "forward"
+        it_max = max_iterations or (100 if method == "lm" else 500)
+        z, its, st, msg = lm_loop(fun, z0, lower, upper, it_max, jacobian=jac,
+                                  truncate_rank=rank if min_norm and method == "lm" else None,
+                                  marquardt=method == "lm" and not min_norm)
+    elif method == "mp-lm":
+        z, its, st, msg = mp_trust_region_loop(fun, z0, lower, upper, max_iterations or 100,
+                                               truncate_rank=rank if min_norm else None)
+    elif method == "snopt":
+        z, its, st, msg = snopt_solve(fun, z0, lower, upper, max_iterations or 500)
+    else:
+        bounded = np.any(np.isfinite(lower)) or np.any(np.isfinite(upper))
+        if min_norm:
+            raise InputError("the scipy method supports split='subset' only")
+        sol = scipy.optimize.least_squares(
+            lambda z: fun(z, jac=False)[0], z0, jac=lambda z: fun(z)[1],
+            method="trf" if bounded else "lm", bounds=(lower, upper) if bounded else (-np.inf, np.inf),
+            xtol=1e-14, ftol=1e-14, gtol=1e-14, max_nfev=max_iterations or 200)
+        z, its = sol.x, int(sol.nfev)
+        st = "converged" if sol.status > 0 else "max_iterations"
+        msg = f"scipy least_squares: {sol.message}"
+    return expand(z), its, st, msg

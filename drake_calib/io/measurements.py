@@ -1,0 +1,300 @@
+"""Measurement CSV files (SPEC §7): joint angles and tracker-measured marker poses, one row each.
+
+Format: ``#`` lines are comments, then a header whose column names carry their units::
+
+    pose,j1_deg,…,j6_deg,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg
+
+Joints ``j1..jn`` (contiguous from 1) take ``_deg`` or ``_rad``; positions ``_mm`` or ``_m``;
+Euler angles ``_deg`` or ``_rad``; one unit per group. Instead of ``rx,ry,rz`` a file may hold the
+scalar-first unit quaternion ``qw,qx,qy,qz`` (normalised on read; a norm off 1 by more than
+``QUAT_NORM_TOL`` is an error). ``rx, ry, rz`` are the first, second and third angle of the
+user's scipy sequence, ``Rotation.from_euler(euler, [rx, ry, rz])`` (default ``"XYZ"``: intrinsic,
+R = Rx·Ry·Rz as in the study). Internally all is SI; ``X_MR`` is the marker pose in tracker frame M.
+
+Every bad input raises :class:`InputError` naming the file, the line (1-based, counting comments)
+with the pose id where known, and the column. Unit plausibility checks, run only when a
+:class:`DHTable` is given (the table supplies the joint limits and the reach):
+
+* *radians in ``_deg`` columns*: at least ``UNIT_CHECK_MIN_ROWS`` rows and every joint value in
+  [−2π, 2π] — a calibration set whose joints all stay within ±6.3° is implausible;
+* *metres in ``_mm`` columns*: every marker position within 10 mm of the tracker origin although
+  the robot reaches ≥ 0.3 m; *millimetres in ``_m`` columns*: a coordinate beyond 100 m;
+* joint values outside the table's limits.
+"""
+from __future__ import annotations
+
+import csv
+import dataclasses
+import math
+import os
+import re
+import tempfile
+
+import numpy as np
+
+from drake_calib.errors import InputError
+from drake_calib.model.dh import DHTable
+from drake_calib.model.poses import (check_rotation, check_sequence, euler_to_matrix, make_pose,
+                                     matrix_to_euler, matrix_to_quat, quat_to_matrix)
+
+QUAT_NORM_TOL = 1e-3
+UNIT_CHECK_MIN_ROWS = 5
+_ANGLE = {"deg": math.pi / 180.0, "rad": 1.0}
+_LENGTH = {"mm": 1e-3, "m": 1.0}
+_QUAT = ("qw", "qx", "qy", "qz")
+_POS = ("x", "y", "z")
+_EUL = ("rx", "ry", "rz")
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Measurements:
+    """N measured configurations: ``pose_ids`` (N,) int, ``q`` (N, n) rad, ``X_MR`` (N, 4, 4) in m.
+
+    ``source`` is the file read, ``dropped`` the ``(line, reason)`` of rows dropped on request.
+    """
+
+    pose_ids: np.ndarray
+    q: np.ndarray
+    X_MR: np.ndarray
+    source: str = ""
+    dropped: tuple = ()
+
+    def __len__(self) -> int:
+        return len(self.pose_ids)
+
+    def subset(self, indices) -> "Measurements":
+        """The rows selected by integer indices or a boolean mask (same source and dropped)."""
+        idx = np.asarray(indices)
+        return dataclasses.replace(self, pose_ids=self.pose_ids[idx].copy(), q=self.q[idx].copy(),
+                                   X_MR=self.X_MR[idx].copy())
+
+
+def _at(path, line, pose=None, column=None) -> str:
+    """``file: line L (pose P), column 'C'``: where every error message starts."""
+    return (f"{path}: line {line}" + (f" (pose {pose})" if pose is not None else "")
+            + (f", column {column!r}" if column is not None else ""))
+
+
+def _parse_header(names: list[str], path, line: int) -> dict:
+    """Map each column to (group, index, scale) and check the header is complete; also give the
+    unit of each group and the column name of each (group, index)."""
+    cols, units_of, seen, hl = {}, {}, {}, f"{line} (header)"
+    for c, name in enumerate(names):
+        here = _at(path, hl, column=name)
+        m = re.fullmatch(r"(j([1-9]\d*)|x|y|z|rx|ry|rz)(?:_(\w*))?", name)
+        if name == "pose" or name in _QUAT:
+            key, unit, scale = name, None, 1.0
+            group, idx = ("pose", 0) if name == "pose" else ("quat", _QUAT.index(name))
+        elif m:
+            key, unit = m.group(1), m.group(3)
+            group = "joint" if m.group(2) else ("pos" if key in _POS else "eul")
+            units = _LENGTH if group == "pos" else _ANGLE
+            if unit not in units:
+                what = "missing unit suffix" if unit is None else f"unknown unit suffix {unit!r}"
+                raise InputError(f"{here}: {what} (expected {' or '.join('_' + u for u in units)})")
+            scale, idx = units[unit], (int(m.group(2)) - 1 if m.group(2) else "xyz".index(key[-1]))
+        else:
+            raise InputError(f"{here}: unknown column (expected pose, j<k>_deg|rad, x/y/z_mm|m, "
+                             "rx/ry/rz_deg|rad or qw/qx/qy/qz)")
+        if key in seen:
+            raise InputError(f"{here}: duplicate column (also {names[seen[key]]!r})")
+        if unit is not None:
+            first = units_of.setdefault(group, (unit, name))
+            if first[0] != unit:
+                raise InputError(f"{here}: mixed units ({first[1]!r} and {name!r}) in one group")
+        seen[key], cols[c] = c, (group, idx, scale)
+    has_quat = any(k in seen for k in _QUAT)
+    if has_quat and any(k in seen for k in _EUL):
+        raise InputError(f"{_at(path, hl, column=next(k for k in _QUAT if k in seen))}: both "
+                         "Euler (rx, ry, rz) and quaternion (qw, qx, qy, qz) columns; use one")
+    n = sum(1 for g, _, _ in cols.values() if g == "joint")
+    required = ["pose", *[f"j{k}" for k in range(1, max(n, 1) + 1)], *_POS,
+                *(_QUAT if has_quat else _EUL)]
+    for key in required:
+        if key not in seen:
+            unit = "" if key in _QUAT or key == "pose" else ("_mm" if key in _POS else "_deg")
+            raise InputError(f"{_at(path, hl, column=key + unit)}: missing column"
+                             + (f" (joint columns must be j1..j{n})" if key[0] == "j" else ""))
+    return {"cols": cols, "n": n, "quat": has_quat, "units": units_of,
+            "name": {(g, i): names[c] for c, (g, i, _) in cols.items()}}
+
+
+def _parse_row(fields: list[str], names: list[str], hdr: dict, path, line: int):
+    """(pose id or None, SI values per group, None or (column, reason)); raises on a bad length."""
+    c = names.index("pose")
+    raw = fields[c].strip() if c < len(fields) else ""
+    pid = int(raw) if re.fullmatch(r"[+-]?\d+", raw) else None
+    if len(fields) != len(names):
+        col, what = ((names[len(fields)], "missing from this column on") if len(fields) < len(names)
+                     else (names[-1], "extra fields after this column"))
+        raise InputError(f"{_at(path, line, pid, col)}: {len(fields)} fields but the header has "
+                         f"{len(names)} ({what})")
+    vals = {"joint": np.zeros(hdr["n"]), "pos": np.zeros(3), "eul": np.zeros(3),
+            "quat": np.zeros(4)}
+    if pid is None:
+        return None, vals, ("pose", "missing value" if not raw else f"not an integer: {raw!r}")
+    for c, (group, idx, scale) in hdr["cols"].items():
+        if group == "pose":
+            continue
+        s = fields[c].strip()
+        try:
+            v = float(s)
+        except ValueError:
+            return pid, vals, (names[c], "missing value" if not s else f"not a number: {s!r}")
+        if not math.isfinite(v):
+            return pid, vals, (names[c], f"not finite: {s!r}")
+        vals[group][idx] = v * scale
+    return pid, vals, None
+
+
+def read_measurements(path, *, euler: str = "XYZ", table: DHTable | None = None,
+                      drop_invalid: bool = False, min_rows: int = 1,
+                      allow_duplicate_configurations: bool = False) -> Measurements:
+    """Read a measurement CSV (see the module docstring); the file is only read.
+
+    Rows with an empty, non-numeric or non-finite value raise :class:`InputError`, or, with
+    ``drop_invalid``, are dropped and listed in ``Measurements.dropped``. Rows with the wrong
+    number of fields are always an error. Identical joint rows are an error naming both lines
+    unless ``allow_duplicate_configurations``. With ``table``, the joint count must match and the
+    unit plausibility and joint-limit checks run.
+    """
+    check_sequence(euler)
+    try:
+        with open(path, encoding="utf-8-sig", newline="") as f:
+            lines = f.read().splitlines()
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(f"{path}: cannot read measurement file: {e}") from None
+    rows = [(i, next(csv.reader([t]))) for i, t in enumerate(lines, start=1)
+            if t.strip() and not t.lstrip().startswith("#")]
+    if not rows:
+        raise InputError(f"{path}: no header line (expected e.g. pose,j1_deg,…,x_mm,…,rx_deg,…)")
+    hline, names = rows[0][0], [s.strip() for s in rows[0][1]]
+    hdr = _parse_header(names, path, hline)
+    n = hdr["n"]
+    if table is not None and table.num_joints != n:
+        where = _at(path, f"{hline} (header)", column=hdr["name"]["joint", n - 1])
+        raise InputError(f"{where}: {n} joint columns, robot {table.name!r} has {table.num_joints}")
+    kept, dropped, first_line = [], [], {}
+    for line, fields in rows[1:]:
+        pid, vals, bad = _parse_row(fields, names, hdr, path, line)
+        if bad:
+            reason = f"{_at(path, line, pid, bad[0])}: {bad[1]}"
+            if not drop_invalid:
+                raise InputError(reason + " (pass drop_invalid to drop such rows)")
+            dropped.append((line, reason))
+            continue
+        if pid in first_line:
+            raise InputError(f"{_at(path, line, pid, 'pose')}: duplicate pose id (also line "
+                             f"{first_line[pid]})")
+        first_line[pid] = line
+        norm = float(np.linalg.norm(vals["quat"]))
+        if hdr["quat"] and abs(norm - 1.0) > QUAT_NORM_TOL:
+            raise InputError(f"{_at(path, line, pid, hdr['name']['quat', 0])}: quaternion "
+                             f"(qw, qx, qy, qz) has norm {norm:.6g}, not 1")
+        kept.append((line, pid, vals))
+    if len(kept) < max(1, min_rows):
+        raise InputError(f"{path}: {len(kept)} valid data rows, at least {max(1, min_rows)} needed")
+    where, ids = [k[0] for k in kept], np.array([k[1] for k in kept], dtype=np.int64)
+    q, p, quat, eul = (np.array([k[2][g] for k in kept]) for g in ("joint", "pos", "quat", "eul"))
+    R = (quat_to_matrix(quat / np.linalg.norm(quat, axis=1, keepdims=True)) if hdr["quat"]
+         else euler_to_matrix(eul, euler))
+    first, jn = {}, f"{hdr['name']['joint', 0]!r}..{hdr['name']['joint', n - 1]!r}"
+    for k, row in enumerate(q + 0.0):  # + 0.0 makes -0.0 equal 0.0
+        j = first.setdefault(row.tobytes(), k)
+        if j != k and not allow_duplicate_configurations:
+            raise InputError(f"{_at(path, where[k], ids[k])}, columns {jn}: same joint "
+                             f"configuration as line {where[j]} (pose {ids[j]})")
+    if table is not None:
+        _check_plausible(path, hdr, q, p, ids, where, table)
+    return Measurements(pose_ids=ids, q=q, X_MR=make_pose(R, p), source=str(path),
+                        dropped=tuple(dropped))
+
+
+def _check_plausible(path, hdr, q, p, ids, where, table: DHTable) -> None:
+    """The unit and joint-limit checks of the module docstring (values already in SI)."""
+    units, name, scale = hdr["units"], hdr["name"], 1.0 / _ANGLE[hdr["units"]["joint"][0]]
+    raw = np.abs(q * scale)  # joint values as written in the file
+    if units["joint"][0] == "deg" and len(q) >= UNIT_CHECK_MIN_ROWS and raw.max() <= 2 * math.pi:
+        k, j = np.unravel_index(np.argmax(raw), raw.shape)
+        raise InputError(f"{_at(path, where[k], ids[k], name['joint', j])}: looks like radians "
+                         f"in a _deg column: all {raw.size} joint values lie within ±2π (largest "
+                         f"|value| {raw[k, j]:.4g}); use j<k>_rad columns")
+    out = (q < table.lower - 1e-9) | (q > table.upper + 1e-9)
+    if out.any():
+        k, j = np.argwhere(out)[0]
+        raise InputError(f"{_at(path, where[k], ids[k], name['joint', j])}: joint value "
+                         f"{q[k, j] * scale:.6g} outside the limits [{table.lower[j] * scale:.6g}, "
+                         f"{table.upper[j] * scale:.6g}] of {table.name!r}")
+    dist = np.linalg.norm(p, axis=1)
+    if units["pos"][0] == "mm" and table.reach >= 0.3 and np.all(dist < 0.010):
+        k = int(np.argmax(dist))
+        raise InputError(f"{_at(path, where[k], ids[k], name['pos', 0])}: looks like metres in a "
+                         f"_mm column: every marker position lies within 10 mm of the tracker "
+                         f"origin, the robot reaches {table.reach:.3g} m; use x_m, y_m, z_m")
+    if units["pos"][0] == "m" and np.any(np.abs(p) > 100.0):
+        k, j = np.argwhere(np.abs(p) > 100.0)[0]
+        raise InputError(f"{_at(path, where[k], ids[k], name['pos', j])}: looks like "
+                         f"millimetres in a _m column: {p[k, j]:.6g} m is beyond 100 m")
+
+
+def _convention_comment(euler: str | None, unit: str) -> str:
+    """The ``#`` line stating the orientation columns' convention, as in ``data/*.csv``."""
+    if euler is None:
+        return "# orientation (qw, qx, qy, qz): scalar-first unit quaternion of R_MR"
+    cols = f"(rx_{unit}, ry_{unit}, rz_{unit})"
+    R = [f"R{a.lower()}({c})" for a, c in zip(euler, _EUL)]
+    if euler.isupper():
+        kind = f"intrinsic {euler[0]}-{euler[1]}'-{euler[2]}'' Euler angles"
+    else:
+        kind, R = f"extrinsic {'-'.join(euler)} Euler angles", R[::-1]
+    return f"# orientation {cols}: {kind}, R = {' @ '.join(R)} (scipy sequence {euler!r})"
+
+
+def write_measurements(path, meas: Measurements, *, euler: str | None = "XYZ", comment=None,
+                       angle_unit: str = "deg", length_unit: str = "mm") -> None:
+    """Write ``meas`` in the format :func:`read_measurements` reads, atomically.
+
+    ``euler`` is the scipy sequence of the ``rx, ry, rz`` columns, or ``None`` for quaternion
+    columns ``qw..qz``. ``comment`` (str, may span lines) goes first as ``#`` lines. Values are
+    written with 15 significant digits (a decimal → float → decimal round trip is exact, a float
+    → text → float one good to ~1e-15 relative); the data are checked first (shapes, finite values,
+    proper rotations, unique pose ids) and the file is written to a temporary file in the same
+    directory and moved into place, so a failure leaves no partial file.
+    """
+    check_sequence(euler or "XYZ")
+    if angle_unit not in _ANGLE or length_unit not in _LENGTH:
+        raise InputError(f"{path}: angle_unit must be deg or rad, length_unit mm or m; got "
+                         f"{angle_unit!r}, {length_unit!r}")
+    ids, q, X = np.asarray(meas.pose_ids), np.asarray(meas.q, float), np.asarray(meas.X_MR, float)
+    N = len(ids)
+    if (ids.ndim != 1 or not np.issubdtype(ids.dtype, np.integer) or q.ndim != 2
+            or q.shape[0] != N or q.shape[1] < 1 or X.shape != (N, 4, 4)
+            or len(set(ids.tolist())) != N):
+        raise InputError(f"{path}: need unique integer pose_ids (N,), q (N, n) and X_MR (N, 4, 4)"
+                         f"; got {ids.dtype} {ids.shape}, {q.shape}, {X.shape}")
+    for k in range(N):
+        if not (np.all(np.isfinite(q[k])) and np.all(np.isfinite(X[k]))):
+            raise InputError(f"{path}: pose {ids[k]}: non-finite value")
+        check_rotation(X[k, :3, :3], f"{path}: pose {ids[k]}")
+    a, l = 1.0 / _ANGLE[angle_unit], 1.0 / _LENGTH[length_unit]
+    rot_cols = list(_QUAT) if euler is None else [f"{c}_{angle_unit}" for c in _EUL]
+    header = ["pose", *[f"j{j + 1}_{angle_unit}" for j in range(q.shape[1])],
+              *[f"{c}_{length_unit}" for c in _POS], *rot_cols]
+    R = X[:, :3, :3]
+    rot = matrix_to_quat(R) if euler is None else matrix_to_euler(R, euler) * a
+    lines = [f"# {c}" for c in str(comment).splitlines()] if comment is not None else []
+    lines += [_convention_comment(euler, angle_unit), ",".join(header)]
+    for k in range(N):
+        vals = list(q[k] * a) + list(X[k, :3, 3] * l) + list(rot[k])
+        lines.append(",".join([str(int(ids[k]))] + [f"{v:.15g}" for v in vals]))
+    target = os.path.abspath(os.fspath(path))
+    fd, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(target)}.", suffix=".tmp",
+                               dir=os.path.dirname(target))
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
+            f.write("\n".join(lines) + "\n")
+        os.replace(tmp, target)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise

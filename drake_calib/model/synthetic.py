@@ -1,0 +1,79 @@
+"""Synthetic measurements: the poses a model with known errors produces, plus tracker noise.
+
+Used by the simulation study, the Monte Carlo, the sweep and the round-trip tests. (The Drake
+``OpticalTracker`` system is the closed-loop counterpart; this is the open-loop, vectorised one.)
+
+Noise models (``NoiseModel``):
+
+* ``distribution``: ``"uniform"`` U(−a, a) (the study's stated ±0.1 mm / ±0.1°), ``"uniform+"``
+  U(0, a) (what the study's published poses suggest), or ``"gaussian"`` N(0, a²);
+* ``frame``: ``"pose-vector"`` adds the noise to (x, y, z) in M and to the Euler angles of the pose
+  vector (the study's y), ``"marker"`` applies it as a small transform in the marker frame,
+  X_meas = X_true · T(δp) · R(δθ).
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from drake_calib.model.kinematic_model import KinematicModel
+from drake_calib.model.poses import euler_to_matrix, make_pose, matrix_to_euler
+
+
+@dataclasses.dataclass(frozen=True)
+class NoiseModel:
+    position: float = 0.1e-3            # a (m)
+    angle: float = float(np.radians(0.1))  # a (rad)
+    distribution: str = "uniform"       # uniform | uniform+ | gaussian
+    frame: str = "pose-vector"          # pose-vector | marker
+    euler: str = "XYZ"
+
+    def __post_init__(self):
+        if self.distribution not in ("uniform", "uniform+", "gaussian"):
+            raise ValueError(f"unknown noise distribution {self.distribution!r}")
+        if self.frame not in ("pose-vector", "marker"):
+            raise ValueError(f"unknown noise frame {self.frame!r}")
+
+    def draw(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """(n, 6) samples: position (m) then angle (rad) components."""
+        scale = np.array([self.position] * 3 + [self.angle] * 3)
+        if self.distribution == "uniform":
+            u = rng.uniform(-1.0, 1.0, (n, 6))
+        elif self.distribution == "uniform+":
+            u = rng.uniform(0.0, 1.0, (n, 6))
+        else:
+            u = rng.standard_normal((n, 6))
+        return u * scale
+
+    def covariance_diagonal(self) -> np.ndarray:
+        """Per-component variance (6,) of the noise about its mean."""
+        a = np.array([self.position] * 3 + [self.angle] * 3)
+        factor = {"uniform": 1 / 3, "uniform+": 1 / 12, "gaussian": 1.0}[self.distribution]
+        return a**2 * factor
+
+
+def corrupt(X_true: np.ndarray, noise: NoiseModel, rng: np.random.Generator) -> np.ndarray:
+    """Noisy copies (N, 4, 4) of the true poses."""
+    X_true = np.asarray(X_true, float)
+    d = noise.draw(rng, len(X_true))
+    if noise.frame == "marker":
+        return X_true @ make_pose(euler_to_matrix(d[:, 3:], noise.euler), d[:, :3])
+    angles = matrix_to_euler(X_true[:, :3, :3], noise.euler) + d[:, 3:]
+    return make_pose(euler_to_matrix(angles, noise.euler), X_true[:, :3, 3] + d[:, :3])
+
+
+def simulate(model: KinematicModel, q, e_true, noise: NoiseModel | None, seed: int = 0) -> np.ndarray:
+    """Measured poses of the 'actual' robot (model with errors ``e_true``) at configurations q."""
+    X = model.poses(q, e_true)
+    if noise is None:
+        return X
+    return corrupt(X, noise, np.random.default_rng(seed))
+
+
+def random_configurations(model: KinematicModel, n: int, rng: np.random.Generator,
+                          span=np.pi) -> np.ndarray:
+    """n configurations uniform within the joint limits (and within ±span)."""
+    t = model.table
+    lo, hi = np.maximum(t.lower, -span), np.minimum(t.upper, span)
+    return rng.uniform(lo, hi, (n, t.num_joints))

@@ -1,0 +1,44 @@
+"""Where the shipped files live: robot descriptions, set-ups and the study's data.
+
+The repository layout is ``models/`` (robots, URDF, work cell), ``setups/`` (calibration set-ups)
+and ``data/`` (the study's measurement tables) beside the ``drake_calib`` package; the project is
+installed editable (``make``), so these are found relative to the package. ``DRAKE_CALIB_ROOT``
+overrides the root.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from drake_calib.errors import InputError
+
+
+def project_root() -> Path:
+    env = os.environ.get("DRAKE_CALIB_ROOT")
+    return Path(env) if env else Path(__file__).resolve().parents[1]
+
+
+def models_dir() -> Path:
+    return project_root() / "models"
+
+
+def data_dir() -> Path:
+    return project_root() / "data"
+
+
+def setups_dir() -> Path:
+    return project_root() / "setups"
+
+
+def robot_file(name_or_path: str | os.PathLike) -> Path:
+    """A DH file by shipped robot name (``ur10``, ``ur5``, ``ur10e``) or by path."""
+    p = Path(name_or_path)
+    if p.suffix in (".yaml", ".yml") or p.exists():
+        if not p.exists():
+            raise InputError(f"{p}: robot DH file not found")
+        return p
+    shipped = models_dir() / "robots" / f"{name_or_path}.dh.yaml"
+    if not shipped.exists():
+        known = sorted(f.name.split(".")[0] for f in (models_dir() / "robots").glob("*.dh.yaml"))
+        raise InputError(f"{name_or_path}: neither a file nor a shipped robot (known: {known})")
+    return shipped

@@ -1,0 +1,274 @@
+"""Measurement CSV reader/writer: the study's files, round trips, every input error, unit checks."""
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+from scipy.spatial.transform import Rotation
+
+from drake_calib.errors import InputError
+from drake_calib.io.measurements import Measurements, read_measurements, write_measurements
+from drake_calib.model.dh import load_dh
+from drake_calib.model.poses import euler_to_matrix, make_pose
+from drake_calib.paths import data_dir, robot_file
+
+PAPER = ["paper_simulation_calibration.csv", "paper_experiment_calibration.csv"]
+EXPERIMENT = data_dir() / "paper_experiment_calibration.csv"
+
+
+@pytest.fixture(scope="module")
+def ur10():
+    return load_dh(robot_file("ur10"))
+
+
+def _base_lines(n_rows: int = 6) -> list[str]:
+    """The experiment file's 2 comment lines, header (line 3) and first rows (lines 4..)."""
+    return EXPERIMENT.read_text().splitlines()[:3 + n_rows]
+
+
+def _write(tmp_path: Path, lines: list[str], name: str = "meas.csv") -> Path:
+    path = tmp_path / name
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def _set(lines: list[str], line: int, column: str, value: str) -> list[str]:
+    """Replace the value of ``column`` in the 1-based file ``line``."""
+    lines = list(lines)
+    c = lines[2].split(",").index(column)
+    fields = lines[line - 1].split(",")
+    fields[c] = value
+    lines[line - 1] = ",".join(fields)
+    return lines
+
+
+def _header(lines: list[str], old: str, new: str) -> list[str]:
+    lines = list(lines)
+    lines[2] = ",".join(new if f == old else f for f in lines[2].split(","))
+    return lines
+
+
+def _raises(path: Path, *needles: str, **kwargs) -> str:
+    with pytest.raises(InputError) as info:
+        read_measurements(path, **kwargs)
+    msg = str(info.value)
+    for needle in (path.name, *needles):
+        assert needle in msg, f"{needle!r} not in {msg!r}"
+    return msg
+
+
+@pytest.mark.parametrize("name", PAPER)
+def test_paper_files(name, ur10):
+    m = read_measurements(data_dir() / name, table=ur10)
+    assert len(m) == 30 and m.q.shape == (30, 6) and m.X_MR.shape == (30, 4, 4)
+    assert m.pose_ids.tolist() == list(range(1, 31)) and m.dropped == ()
+    first = (data_dir() / name).read_text().splitlines()[3].split(",")
+    v = np.array(first[1:], float)
+    np.testing.assert_allclose(m.q[0], np.radians(v[:6]), atol=1e-15)
+    np.testing.assert_allclose(m.X_MR[0, :3, 3], v[6:9] * 1e-3, atol=1e-15)
+    np.testing.assert_allclose(m.X_MR[0, :3, :3], euler_to_matrix(np.radians(v[9:]), "XYZ"),
+                               atol=1e-15)
+    assert m.source.endswith(name)
+
+
+def test_other_euler_sequence_is_scipy_order():
+    m = read_measurements(EXPERIMENT, euler="ZYX")
+    v = np.array(EXPERIMENT.read_text().splitlines()[3].split(",")[10:], float)
+    np.testing.assert_allclose(m.X_MR[0, :3, :3],
+                               Rotation.from_euler("ZYX", v, degrees=True).as_matrix(), atol=1e-14)
+
+
+def test_subset_and_len():
+    m = read_measurements(EXPERIMENT)
+    s = m.subset([4, 0, 2])
+    assert len(s) == 3 and s.pose_ids.tolist() == [5, 1, 3]
+    np.testing.assert_array_equal(s.X_MR[1], m.X_MR[0])
+    assert len(m.subset(m.pose_ids % 2 == 0)) == 15
+
+
+def test_writer_comment_matches_data_files(tmp_path):
+    out = tmp_path / "out.csv"
+    write_measurements(out, read_measurements(EXPERIMENT), comment="first\nsecond")
+    written, original = out.read_text().splitlines(), EXPERIMENT.read_text().splitlines()
+    assert written[:2] == ["# first", "# second"]
+    assert written[2:4] == original[1:3]  # convention line and header identical
+    assert not [p for p in os.listdir(tmp_path) if p != "out.csv"]
+
+
+_unit = st.floats(-1.0, 1.0, allow_nan=False)
+
+
+@st.composite
+def _measurements(draw):
+    N, n = draw(st.integers(1, 5)), draw(st.integers(1, 7))
+    q = np.array(draw(st.lists(st.floats(-6.0, 6.0), min_size=N * n, max_size=N * n))).reshape(N, n)
+    p = np.array(draw(st.lists(st.floats(-5.0, 5.0), min_size=3 * N, max_size=3 * N))).reshape(N, 3)
+    quats = []
+    for _ in range(N):
+        wxyz = np.array(draw(st.lists(_unit, min_size=4, max_size=4)))
+        quats.append(wxyz if np.linalg.norm(wxyz) > 0.1 else np.array([1.0, 0, 0, 0]))
+    R = Rotation.from_quat(np.array(quats)[:, [1, 2, 3, 0]]).as_matrix()
+    ids = draw(st.lists(st.integers(-10**6, 10**6), min_size=N, max_size=N, unique=True))
+    return Measurements(np.array(ids, dtype=np.int64), q, make_pose(R, p), "<drawn>")
+
+
+@pytest.mark.filterwarnings("ignore:Gimbal lock")
+@settings(max_examples=60, deadline=None)
+@given(meas=_measurements(), euler=st.sampled_from(["XYZ", "xyz", "ZYX", None]),
+       angle_unit=st.sampled_from(["deg", "rad"]), length_unit=st.sampled_from(["mm", "m"]))
+def test_round_trip(meas, euler, angle_unit, length_unit):
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "rt.csv"
+        write_measurements(path, meas, euler=euler, angle_unit=angle_unit,
+                           length_unit=length_unit, comment="round trip")
+        back = read_measurements(path, euler=euler or "XYZ", allow_duplicate_configurations=True)
+    np.testing.assert_array_equal(back.pose_ids, meas.pose_ids)
+    np.testing.assert_allclose(back.q, meas.q, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(back.X_MR, meas.X_MR, rtol=0, atol=1e-9)
+
+
+# Each case: (edit of the base lines, substrings the message must hold besides the file name).
+_CASES = {
+    "missing column": (lambda L: [",".join(l.split(",")[:-1]) for l in L],
+                       ["line 3", "'rz_deg'", "missing column"]),
+    "duplicate column": (lambda L: _header(L, "y_mm", "x_mm"), ["line 3", "'x_mm'", "duplicate"]),
+    "unknown column": (lambda L: _header(L, "y_mm", "foo"), ["line 3", "'foo'", "unknown column"]),
+    "unknown unit": (lambda L: _header(L, "x_mm", "x_cm"), ["line 3", "'x_cm'", "'cm'"]),
+    "missing unit": (lambda L: _header(L, "x_mm", "x"), ["line 3", "'x'", "missing unit"]),
+    "mixed units": (lambda L: _header(L, "y_mm", "y_m"), ["line 3", "'y_m'", "mixed units"]),
+    "euler and quaternion": (lambda L: _header(L, "pose", "qw"), ["line 3", "'qw'", "both"]),
+    "joints not contiguous": (lambda L: _header(L, "j3_deg", "j7_deg"), ["line 3", "'j3_deg'"]),
+    "non-numeric": (lambda L: _set(L, 5, "x_mm", "abc"), ["line 5", "pose 2", "'x_mm'", "abc"]),
+    "empty value": (lambda L: _set(L, 6, "ry_deg", " "), ["line 6", "pose 3", "'ry_deg'", "missing"]),
+    "nan": (lambda L: _set(L, 7, "j2_deg", "nan"), ["line 7", "pose 4", "'j2_deg'", "not finite"]),
+    "inf": (lambda L: _set(L, 4, "z_mm", "-inf"), ["line 4", "pose 1", "'z_mm'", "not finite"]),
+    "bad pose id": (lambda L: _set(L, 5, "pose", "2.5"), ["line 5", "'pose'", "not an integer"]),
+    "duplicate pose id": (lambda L: _set(L, 8, "pose", "1"),
+                          ["line 8", "pose 1", "'pose'", "line 4"]),
+    "too few fields": (lambda L: L[:6] + [L[6].rsplit(",", 2)[0]] + L[7:],
+                       ["line 7", "pose 4", "'ry_deg'", "11 fields"]),
+    "too many fields": (lambda L: L[:4] + [L[4] + ",1"] + L[5:], ["line 5", "'rz_deg'", "14"]),
+    "duplicate configuration": (lambda L: L[:5] + [L[3].replace("1,", "99,", 1)] + L[6:],
+                                ["line 6", "pose 99", "'j1_deg'", "line 4"]),
+}
+
+
+@pytest.mark.parametrize("case", sorted(_CASES))
+def test_input_errors(case, tmp_path):
+    edit, needles = _CASES[case]
+    path = _write(tmp_path, edit(_base_lines()))
+    before = path.read_bytes()
+    _raises(path, *needles)
+    assert path.read_bytes() == before  # the input is only read
+
+
+def test_quaternion_file_errors(tmp_path):
+    lines = ["pose,j1_rad,x_m,y_m,z_m,qw,qx,qy,qz", "1,0.1,1,2,3,1,0,0,0", "2,0.2,1,2,3,0.5,0,0,0"]
+    _raises(_write(tmp_path, lines), "line 3", "pose 2", "'qw'", "norm 0.5")
+    ok = read_measurements(_write(tmp_path, lines[:2] + ["2,0.2,1,2,3,0.0005,0,0,1"]))
+    np.testing.assert_allclose(ok.X_MR[1, :3, :3], np.diag([-1.0, -1.0, 1.0]), atol=2e-3)
+    _raises(_write(tmp_path, lines[:1] + ["1,0.1,1,2,3,1,0,0"]), "line 2", "'qz'")
+    _raises(_write(tmp_path, ["pose,j1_rad,x_m,y_m,z_m,qw,qx,qy", "1,0,1,2,3,1,0,0"]),
+            "line 1", "'qz'", "missing column")
+
+
+def test_row_count_and_table_mismatch(tmp_path, ur10):
+    path = _write(tmp_path, _base_lines(0))
+    _raises(path, "0 valid data rows")
+    _raises(_write(tmp_path, _base_lines(6)), "6 valid data rows", "at least 10", min_rows=10)
+    _raises(_write(tmp_path, ["# only a comment"]), "no header")
+    few = _write(tmp_path, ["pose,j1_deg,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg", "1,10,1,2,3,0,0,0"])
+    _raises(few, "line 1", "'j1_deg'", "1 joint columns", table=ur10)
+    _raises(tmp_path / "absent.csv", "cannot read")
+
+
+def test_drop_invalid(tmp_path):
+    lines = _set(_set(_base_lines(), 5, "x_mm", "nan"), 7, "rz_deg", "")
+    path = _write(tmp_path, lines)
+    m = read_measurements(path, drop_invalid=True)
+    assert len(m) == 4 and m.pose_ids.tolist() == [1, 3, 5, 6]
+    assert [row for row, _ in m.dropped] == [5, 7]
+    assert "'x_mm'" in m.dropped[0][1] and "pose 2" in m.dropped[0][1]
+    assert "'rz_deg'" in m.dropped[1][1] and "missing" in m.dropped[1][1]
+    # structural errors are never dropped
+    _raises(_write(tmp_path, lines[:4] + [lines[4] + ",1"] + lines[5:]), "line 5",
+            drop_invalid=True)
+
+
+def test_duplicate_configurations_allowed(tmp_path):
+    lines = _base_lines()
+    path = _write(tmp_path, lines[:5] + [lines[3].replace("1,", "99,", 1)] + lines[6:])
+    assert len(read_measurements(path, allow_duplicate_configurations=True)) == 6
+
+
+def _converted(tmp_path, joints_scale=1.0, pos_scale=1.0, joint_hdr="deg", pos_hdr="mm"):
+    """The experiment file with joints/positions rescaled but the header naming other units."""
+    lines = EXPERIMENT.read_text().splitlines()
+    header = [f"{f[:-4]}_{joint_hdr}" if f.startswith("j") else
+              f"{f[:-3]}_{pos_hdr}" if f.endswith("_mm") else f for f in lines[2].split(",")]
+    out = lines[:2] + [",".join(header)]
+    for line in lines[3:]:
+        v = line.split(",")
+        v[1:7] = [f"{float(x) * joints_scale:.10g}" for x in v[1:7]]
+        v[7:10] = [f"{float(x) * pos_scale:.10g}" for x in v[7:10]]
+        out.append(",".join(v))
+    return _write(tmp_path, out, "converted.csv")
+
+
+def test_radians_in_degree_columns(tmp_path, ur10):
+    path = _converted(tmp_path, joints_scale=math.pi / 180)
+    before = path.read_bytes()
+    _raises(path, "looks like radians", "line ", "pose ", "'j", table=ur10)
+    assert path.read_bytes() == before
+    assert len(read_measurements(path)) == 30  # without a table no plausibility checks
+    rad = read_measurements(_converted(tmp_path, math.pi / 180, joint_hdr="rad"), table=ur10)
+    np.testing.assert_allclose(rad.q, read_measurements(EXPERIMENT).q, atol=1e-9)
+
+
+def test_metres_in_mm_and_mm_in_metre_columns(tmp_path, ur10):
+    _raises(_converted(tmp_path, pos_scale=1e-3), "looks like metres", "'x_mm'", "line ",
+            table=ur10)
+    _raises(_converted(tmp_path, pos_hdr="m"), "looks like millimetres", "line 4", "pose 1",
+            "'x_m'", table=ur10)
+    m = read_measurements(_converted(tmp_path, pos_scale=1e-3, pos_hdr="m"), table=ur10)
+    np.testing.assert_allclose(m.X_MR, read_measurements(EXPERIMENT).X_MR, atol=1e-12)
+
+
+def test_joint_limits(tmp_path, ur10):
+    path = _write(tmp_path, _set(_base_lines(), 6, "j4_deg", "-400"))
+    _raises(path, "line 6", "pose 3", "'j4_deg'", "outside the limits", table=ur10)
+    assert len(read_measurements(path)) == 6
+
+
+def test_writer_failures_leave_no_file(tmp_path, monkeypatch):
+    good = read_measurements(EXPERIMENT)
+    bad_q = good.q.copy()
+    bad_q[3, 2] = np.nan
+    out = tmp_path / "new.csv"
+    with pytest.raises(InputError, match="pose 4"):
+        write_measurements(out, Measurements(good.pose_ids, bad_q, good.X_MR))
+    X = good.X_MR.copy()
+    X[0, :3, :3] *= 2.0
+    with pytest.raises(InputError, match="rotation"):
+        write_measurements(out, Measurements(good.pose_ids, good.q, X))
+    with pytest.raises(InputError, match="unique integer"):
+        write_measurements(out, Measurements(np.ones(30, int), good.q, good.X_MR))
+    with pytest.raises(InputError):
+        write_measurements(out, good, length_unit="cm")
+    assert os.listdir(tmp_path) == []
+    # a failure while moving into place keeps the old file and removes the temporary one
+    write_measurements(out, good.subset([0]))
+    before = out.read_bytes()
+
+    def fail(*_):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(os, "replace", fail)
+    with pytest.raises(OSError, match="disk full"):
+        write_measurements(out, good)
+    assert out.read_bytes() == before and os.listdir(tmp_path) == ["new.csv"]
