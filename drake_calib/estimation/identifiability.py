@@ -26,13 +26,13 @@ COEF_TOL = 1e-3  # combination coefficients below this (relative) are dropped wh
 @dataclasses.dataclass
 class Identifiability:
     names: list[str]
-    singular_values: np.ndarray       # of the scaled Jacobian of the free columns
+    singular_values: np.ndarray       # of the column-normalised Jacobian of the free columns
     rank: int
     free: np.ndarray                  # (P,) bool: columns analysed
     identifiable: np.ndarray          # (P,) bool: a maximal identifiable subset
     null_combinations: list[dict]     # [{name: coefficient}] readable null directions
     group_sums: list[dict]            # [{name: coefficient}] identifiable combination per group
-    condition_number: float           # σ_max / σ_rank of the identifiable directions
+    condition_number: float           # σ_max / σ_rank of the identifiable directions (normalised)
     observability: dict               # O1 … O5 on the identifiable subset
     correlations: np.ndarray          # (k, k) of the identifiable subset
 
@@ -110,14 +110,25 @@ def numerical_rank(s: np.ndarray, rank_tol: float = RANK_TOL) -> int:
 
 
 def analyze(J: np.ndarray, names: list[str], free=None, rank_tol: float = RANK_TOL) -> Identifiability:
-    """Identifiability of the columns ``free`` of a scaled Jacobian J (m, P)."""
+    """Identifiability of the columns ``free`` of a scaled Jacobian J (m, P).
+
+    Rank, null space, subset choice and condition number are computed on the column-normalised
+    Jacobian (every column scaled to unit norm), so they do not depend on the parameters' units;
+    the combinations are then written in display units (mm, deg, …). The observability indices
+    use the noise-weighted Jacobian in display units, as is customary.
+    """
     P = J.shape[1]
     free = np.ones(P, bool) if free is None else np.asarray(free, bool)
     cols = np.flatnonzero(free)
     Jf = J[:, cols]
-    _, s, Vt = np.linalg.svd(Jf, full_matrices=False)
+    norms = np.linalg.norm(Jf, axis=0)
+    norms = np.where(norms > 0, norms, 1.0)
+    Jn = Jf / norms
+    _, s, Vt = np.linalg.svd(Jn, full_matrices=False)
     rank = numerical_rank(s, rank_tol)
-    null = Vt[rank:].T  # (k_free, n_null)
+    null = Vt[rank:].T / norms[:, None]  # (k_free, n_null), display units
+    if null.shape[1]:
+        null = null / np.max(np.abs(null), axis=0)
     free_names = [names[i] for i in cols]
 
     null_combos, group_sums = [], []
@@ -145,7 +156,7 @@ def analyze(J: np.ndarray, names: list[str], free=None, rank_tol: float = RANK_T
                 group_sums.append(_combo(v, [free_names[i] for i in idx]))
 
     # maximal identifiable subset by column-pivoted QR
-    _, Rq, piv = scipy.linalg.qr(Jf, mode="economic", pivoting=True)
+    _, _, piv = scipy.linalg.qr(Jn, mode="economic", pivoting=True)
     chosen = np.sort(piv[:rank])
     identifiable = np.zeros(P, bool)
     identifiable[cols[chosen]] = True

@@ -61,7 +61,9 @@ def _structural_rank(problem, samples, seed):
     p = CalibrationProblem(problem.model, q, X, problem.sigma_position, problem.sigma_rotation,
                            free=problem.free)
     _, J = p.weighted(np.zeros(problem.model.num_parameters))
-    return numerical_rank(np.linalg.svd(J[:, problem.free], compute_uv=False))
+    Jf = J[:, problem.free]
+    norms = np.linalg.norm(Jf, axis=0)
+    return numerical_rank(np.linalg.svd(Jf / np.where(norms > 0, norms, 1.0), compute_uv=False))
 
 
 def identify(problem: CalibrationProblem, *, method: str = "lm", split: str = "subset",

@@ -28,6 +28,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from drake_calib.model.dh import DHTable
+from drake_calib.model.transforms import frame_error_transform as frame_error  # noqa: F401 (re-export)
 from drake_calib.model.parameters import Parameter, ParameterSet, frame_parameters
 from drake_calib.model.poses import (euler_errors, euler_rate_matrix, inv_left_jacobian_so3,
                                      matrix_to_euler, pose_residual)
@@ -336,13 +337,6 @@ class KinematicModel:
             p = np.array([p[a] * (1.0 + e[k]) for a, k in enumerate(self._scale_index)])
             X = RT(X.rotation(), p)
         return X
-
-
-def frame_error(values) -> np.ndarray:
-    """ΔT = Rx(α)·Ry(β)·Rz(γ)·T(x, y, z) from the six values (x, y, z, α, β, γ), SI."""
-    x, y, z, a, b, c = np.asarray(values, float)
-    return (_elementary("R", 0, a) @ _elementary("R", 1, b) @ _elementary("R", 2, c)
-            @ _elementary("T", 0, x) @ _elementary("T", 1, y) @ _elementary("T", 2, z))
 
 
 def _elementary(kind: str, axis: int, value: float) -> np.ndarray:
