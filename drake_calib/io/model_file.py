@@ -28,6 +28,7 @@ from drake_calib.model.dh import dh_from_dict
 from drake_calib.model.kinematic_model import KinematicModel
 
 FORMAT = "drake-calib model 1"
+_TABLE_FIELDS = ("alpha", "a", "d", "theta", "lower", "upper", "mass")
 
 
 @dataclasses.dataclass
@@ -100,7 +101,8 @@ def model_to_dict(cal, setup_text: str = "", measurements: str = "") -> dict:
         "identifiability": ident.to_dict(),
         "identifiable_sums": sums,
         "parameters": table,
-        "exact": {"names": params.names, "e": _floats(res.e), "X_MB": _floats(model.X_MB),
+        "exact": {"table": {k: _floats(getattr(model.table, k)) for k in _TABLE_FIELDS},
+                  "names": params.names, "e": _floats(res.e), "X_MB": _floats(model.X_MB),
                   "X_ER": _floats(model.X_ER), "covariance": _floats(res.covariance),
                   "status": [str(s) for s in status]},
     }
@@ -139,8 +141,10 @@ def load_model(path: str | os.PathLike) -> CalibratedModel:
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         raise InputError(f"{path}: not a drake-calib model file (expected format: {FORMAT!r})")
     try:
-        table = dh_from_dict(data["robot"], f"{path}: robot")
         terms, exact = data["terms"], data["exact"]
+        described = dh_from_dict(data["robot"], f"{path}: robot")  # checks the readable copy
+        table = dataclasses.replace(described, **{k: np.array(exact["table"][k], float)
+                                                  for k in _TABLE_FIELDS})
         gravity = None
         X_ER = np.array(exact["X_ER"], float)
         if terms["compliance_joints"]:

@@ -1,0 +1,48 @@
+"""Shared fixtures: the shipped robots, the study's set-ups and data, small synthetic problems."""
+import numpy as np
+import pytest
+
+from drake_calib.io.measurements import read_measurements
+from drake_calib.io.setup import load_setup
+from drake_calib.model.dh import load_dh
+from drake_calib.model.kinematic_model import KinematicModel
+from drake_calib.model.poses import make_pose
+from drake_calib.paths import data_dir, robot_file
+from drake_calib.pipeline import robot_table
+
+
+@pytest.fixture(scope="session")
+def ur10():
+    return load_dh(robot_file("ur10"))
+
+
+@pytest.fixture(scope="session")
+def sim_model(ur10):
+    """The study's simulation set-up: base at (2, 2, 0) m, marker 0.1 m along flange z."""
+    return KinematicModel(ur10, make_pose(np.eye(3), [2.0, 2.0, 0.0]), make_pose(np.eye(3), [0, 0, 0.1]))
+
+
+@pytest.fixture(scope="session")
+def paper_sim():
+    setup = load_setup("paper-simulation")
+    meas = read_measurements(data_dir() / "paper_simulation_calibration.csv",
+                             table=robot_table(setup), euler=setup.data.euler)
+    return setup, meas
+
+
+@pytest.fixture(scope="session")
+def paper_exp():
+    setup = load_setup("paper-experiment")
+    meas = read_measurements(data_dir() / "paper_experiment_calibration.csv",
+                             table=robot_table(setup), euler=setup.data.euler)
+    return setup, meas
+
+
+def given_errors(model):
+    """The study's given errors: base +0.5, DH +0.3, marker +0.5 (mm, deg) in SI."""
+    P = model.parameters
+    z = np.zeros(len(P))
+    z[P.group_indices("base")] = 0.5
+    z[P.group_indices("dh")] = 0.3
+    z[P.group_indices("marker")] = 0.5
+    return P.from_display(z)

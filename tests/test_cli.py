@@ -1,0 +1,177 @@
+"""The command line end to end: calibrate → evaluate → export/report; every bad input gives a
+one-line error, a non-zero exit, unchanged inputs and no partial output."""
+import hashlib
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from drake_calib.cli import main
+from drake_calib.paths import data_dir
+
+EXP = str(data_dir() / "paper_experiment_calibration.csv")
+SIM = str(data_dir() / "paper_simulation_calibration.csv")
+
+
+def run(capsys, *argv):
+    code = main(list(argv))
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+@pytest.fixture(scope="module")
+def model_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("cli") / "model.yaml"
+    assert main(["calibrate", EXP, "--setup", "paper-experiment", "-o", str(path)]) == 0
+    return path
+
+
+def test_calibrate_then_evaluate_json(model_file, capsys):
+    code, out, _ = run(capsys, "evaluate", str(model_file), EXP, "--json")
+    assert code == 0
+    d = json.loads(out)
+    assert d["poses"] == 30 and set(d) == {"poses", "nominal", "calibrated"}
+    for s in (d["nominal"], d["calibrated"]):
+        assert len(s["mean_abs"]) == 6
+        assert set(s["position_mm"]) == set(s["angle_deg"]) == {"mean", "std", "max", "rms"}
+    assert np.all(np.abs(np.array(d["calibrated"]["mean_abs"]) - [0.08, 0.12, 0.13, 0.06, 0.05, 0.04]) <= 0.015)
+
+
+def test_evaluate_text_and_identifiability(model_file, capsys):
+    code, out, _ = run(capsys, "evaluate", str(model_file), EXP)
+    assert code == 0 and "calibrated" in out
+    code, out, _ = run(capsys, "identifiability", SIM, "--setup", "paper-simulation", "--json")
+    d = json.loads(out)
+    assert code == 0 and d["rank"] == 28 and "base_z − d1" in d["dependent_combinations"]
+
+
+def test_export_and_report(model_file, tmp_path, capsys):
+    code, _, _ = run(capsys, "export", str(model_file), "--urdf", str(tmp_path / "r.urdf"),
+                     "--ur-yaml", str(tmp_path / "k.yaml"), "--frames", str(tmp_path / "f.yaml"))
+    assert code == 0 and (tmp_path / "r.urdf").read_text().startswith("<?xml")
+    code, _, _ = run(capsys, "report", str(model_file), EXP, "-o", str(tmp_path / "rep"))
+    assert code == 0 and (tmp_path / "rep" / "summary.md").exists()
+
+
+def test_crossval_json(capsys):
+    code, out, _ = run(capsys, "crossval", SIM, "--setup", "paper-simulation", "--k", "5",
+                       "--candidates", "geometric,hayati", "--json")
+    d = json.loads(out)
+    assert code == 0 and [c["name"] for c in d["candidates"]] == ["geometric", "hayati"]
+    assert d["chosen"] in ("geometric", "hayati")
+
+
+def test_help_everywhere(capsys):
+    for cmd in ([], ["calibrate"], ["evaluate"], ["identifiability"], ["crossval"], ["report"],
+                ["export"], ["campaign"], ["compensate"], ["insertion"], ["demo"]):
+        with pytest.raises(SystemExit) as e:
+            main(cmd + ["--help"])
+        assert e.value.code == 0
+
+
+def _digest(path):
+    return hashlib.sha256(open(path, "rb").read()).hexdigest()
+
+
+def _csv(tmp_path, transform):
+    lines = open(EXP).read().splitlines()
+    path = tmp_path / "meas.csv"
+    path.write_text("\n".join(transform(lines)) + "\n")
+    return path
+
+
+def _replace_row(k, fn):
+    def t(lines):
+        out = list(lines)
+        data = [i for i, l in enumerate(out) if l and not l.startswith("#")][1:]
+        out[data[k]] = fn(out[data[k]])
+        return out
+    return t
+
+
+def _set_field(k, col, value):
+    return _replace_row(k, lambda l: ",".join(value if i == col else v for i, v in enumerate(l.split(","))))
+
+
+BAD = {
+    "nan value": (_set_field(3, 7, "nan"), ["line 7", "x_mm"]),
+    "wrong column name": (lambda ls: [l.replace("x_mm", "xx_mm") for l in ls], ["column"]),
+    "unknown unit": (lambda ls: [l.replace("x_mm", "x_cm") for l in ls], ["x_cm"]),
+    "metres in mm": (lambda ls: ls[:3] + [",".join(v if i < 7 or i > 9 else str(float(v) / 1000)
+                                                   for i, v in enumerate(l.split(","))) for l in ls[3:]],
+                     ["metres"]),
+    "radians in deg": (lambda ls: ls[:3] + [",".join(str(np.radians(float(v))) if 1 <= i <= 6 else v
+                                                     for i, v in enumerate(l.split(","))) for l in ls[3:]],
+                       ["radians"]),
+    "duplicated pose": (lambda ls: ls + [ls[-1]], ["duplicate"]),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD))
+def test_bad_measurements(case, tmp_path, capsys):
+    transform, words = BAD[case]
+    path = _csv(tmp_path, transform)
+    before = _digest(path)
+    out = tmp_path / "model.yaml"
+    code, _, err = run(capsys, "calibrate", str(path), "--setup", "paper-experiment", "-o", str(out))
+    assert code == 2, err
+    line = err.strip().splitlines()[-1]
+    assert str(path) in line and all(w.lower() in line.lower() for w in words), line
+    assert _digest(path) == before and not out.exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".model.yaml")]
+
+
+def test_drop_invalid_recovers_and_reports(tmp_path, capsys):
+    path = _csv(tmp_path, _set_field(3, 7, "nan"))
+    out = tmp_path / "model.yaml"
+    code, _, err = run(capsys, "calibrate", str(path), "--setup", "paper-experiment", "-o", str(out),
+                       "--drop-invalid")
+    assert code == 0 and "dropped line 7" in err and out.exists()
+
+
+def test_too_few_poses_and_rank_collapse(tmp_path, capsys):
+    few = _csv(tmp_path, lambda ls: ls[:3 + 4])
+    out = tmp_path / "model.yaml"
+    code, _, err = run(capsys, "calibrate", str(few), "--setup", "paper-experiment", "-o", str(out))
+    assert code == 3 and "rank_deficient" in err and not out.exists()
+    fixed = _csv(tmp_path, lambda ls: ls[:3] + [",".join("-100.00" if i == 1 else v for i, v in
+                                                         enumerate(l.split(","))) for l in ls[3:]])
+    code, _, err = run(capsys, "calibrate", str(fixed), "--setup", "paper-experiment", "-o", str(out))
+    assert code == 3 and "identify only" in err and not out.exists()
+
+
+def test_gross_errors_detected_and_rejected(tmp_path, capsys):
+    path = _csv(tmp_path, _set_field(5, 8, "-300.00"))  # pose 6: y off by ~34 mm
+    out = tmp_path / "m.yaml"
+    code, _, err = run(capsys, "calibrate", str(path), "--setup", "paper-experiment", "-o", str(out),
+                       "--json")
+    assert code == 0
+    code, outp, err = run(capsys, "calibrate", str(path), "--setup", "paper-experiment", "-o",
+                          str(out), "--loss", "reject", "--json")
+    assert code == 0 and json.loads(outp)["residuals"]["outlier_rows"] == [6]
+    assert "down-weighted" in err
+
+
+def test_setup_naming_a_missing_file(tmp_path, capsys):
+    setup = tmp_path / "s.yaml"
+    setup.write_text("robot: no_such_robot.dh.yaml\n")
+    code, _, err = run(capsys, "calibrate", EXP, "--setup", str(setup), "-o", str(tmp_path / "m.yaml"))
+    assert code == 2 and "no_such_robot" in err
+    code, _, err = run(capsys, "calibrate", EXP, "--setup", "no-such-setup", "-o", str(tmp_path / "m.yaml"))
+    assert code == 2 and "set-up file not found" in err
+
+
+def test_setup_with_non_orthonormal_rotation(tmp_path, capsys):
+    setup = tmp_path / "s.yaml"
+    setup.write_text("robot: ur10\nbase:\n  rotation: [[1, 0.1, 0], [0, 1, 0], [0, 0, 1]]\n"
+                     "  translation_mm: [0, 0, 0]\n")
+    code, _, err = run(capsys, "calibrate", EXP, "--setup", str(setup), "-o", str(tmp_path / "m.yaml"))
+    assert code == 2 and "orthonormal" in err and str(setup) in err
+
+
+def test_unknown_setup_field(tmp_path, capsys):
+    setup = tmp_path / "s.yaml"
+    setup.write_text("robot: ur10\nestimaton: {}\n")
+    code, _, err = run(capsys, "calibrate", EXP, "--setup", str(setup), "-o", str(tmp_path / "m.yaml"))
+    assert code == 2 and "estimaton" in err

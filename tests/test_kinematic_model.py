@@ -1,0 +1,97 @@
+"""The 36-parameter model: numpy batch path, Drake scalar path (float, AutoDiffXd, Expression),
+exact Jacobians against AutoDiff and central differences, for both DH conventions."""
+import numpy as np
+import pytest
+from pydrake.autodiffutils import AutoDiffXd, ExtractGradient, ExtractValue, InitializeAutoDiff
+from pydrake.symbolic import Expression, Variable
+
+from drake_calib.model.dh import forward_kinematics, load_dh
+from drake_calib.model.kinematic_model import KinematicModel
+from drake_calib.model.poses import make_pose, pose_from_xyz_euler
+from drake_calib.paths import robot_file
+
+ROBOTS = ["ur10", "ur5", "ur10e"]
+X_MB = pose_from_xyz_euler([2.0, 1.5, -0.3], [0.2, -0.4, 1.0])
+X_ER = pose_from_xyz_euler([0.01, -0.098, 0.1035], [-1.5708, 0.1, 0])
+
+
+def model(name, **kw):
+    return KinematicModel(load_dh(robot_file(name)), X_MB, X_ER, **kw)
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_nominal_matches_dh_reference(name):
+    m = model(name)
+    q = np.random.default_rng(0).uniform(-3, 3, (20, 6))
+    ref = np.array([X_MB @ forward_kinematics(m.table, qq) @ X_ER for qq in q])
+    assert np.abs(m.poses(q) - ref).max() < 1e-12
+    assert m.num_parameters == 36
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_batch_path_equals_drake_scalar_paths(name):
+    m = model(name, hayati=True, harmonic_joints=[2, 3], tracker_scale=True)
+    rng = np.random.default_rng(1)
+    q = rng.uniform(-3, 3, (5, 6))
+    e = rng.normal(0, 1e-3, m.num_parameters)
+    X, J = m.poses_and_jacobian(q, e)
+    e_ad = InitializeAutoDiff(e)[:, 0]
+    for k in range(len(q)):
+        Xf = m.pose_scalar(q[k], e, float).GetAsMatrix4()
+        assert np.abs(Xf - X[k]).max() < 1e-12
+        Xa = m.pose_scalar(q[k], e_ad, AutoDiffXd)
+        assert np.abs(ExtractValue(Xa.GetAsMatrix4()) - X[k]).max() < 1e-12
+        assert np.abs(ExtractGradient(Xa.translation()) - J[k, :3]).max() < 1e-12
+
+
+def test_symbolic_path_evaluates_to_float():
+    m = model("ur10")
+    q = np.array([0.1, -0.5, 1.0, 0.3, -1.2, 2.0])
+    v = [Variable(f"e{i}") for i in range(36)]
+    Xs = m.pose_scalar(q, np.array([Expression(x) for x in v]), Expression)
+    env = {x: 0.0 for x in v}
+    p = np.array([Xs.translation()[i].Evaluate(env) for i in range(3)])
+    assert np.allclose(p, m.poses(q[None])[0, :3, 3], atol=1e-12)
+
+
+@pytest.mark.parametrize("name,rotation", [("ur10", "log"), ("ur5", "log"), ("ur10", "euler")])
+def test_residual_jacobian_against_central_differences(name, rotation):
+    m = model(name, hayati=True, harmonic_joints=[2], tracker_scale=True)
+    rng = np.random.default_rng(2)
+    q = rng.uniform(-2.5, 2.5, (6, 6))
+    e = rng.normal(0, 1e-3, m.num_parameters)
+    X_meas = m.poses(q, e + rng.normal(0, 1e-3, m.num_parameters))
+    r, J = m.residuals_and_jacobian(q, X_meas, e, rotation)
+    h = 1e-6
+    for k in range(m.num_parameters):
+        d = np.zeros_like(e)
+        d[k] = h
+        fd = (m.residuals(q, X_meas, e + d, rotation) - m.residuals(q, X_meas, e - d, rotation)) / (2 * h)
+        assert np.abs(fd - J[:, :, k]).max() < 1e-7, m.parameters.names[k]
+
+
+def test_compliance_column_uses_gravity_torque():
+    table = load_dh(robot_file("ur10"))
+    tau = lambda q: np.column_stack([np.zeros(len(q)), 50 * np.cos(q[:, 1]), 20 * np.cos(q[:, 2])] + [np.zeros(len(q))] * 3)
+    m = KinematicModel(table, X_MB, X_ER, compliance_joints=[2, 3], gravity_torque=tau)
+    q = np.random.default_rng(3).uniform(-2, 2, (4, 6))
+    e = np.zeros(m.num_parameters)
+    e[m.parameters.index("c2")] = 1e-5
+    # a compliance is an extra joint offset c·τ(q): compare with shifting q directly
+    q_shift = q.copy()
+    q_shift[:, 1] += 1e-5 * tau(q)[:, 1]
+    assert np.abs(m.poses(q, e) - m.poses(q_shift)).max() < 1e-14
+    _, J = m.poses_and_jacobian(q, np.zeros(m.num_parameters))
+    k, t2 = m.parameters.index("c2"), m.parameters.index("theta2")
+    assert np.allclose(J[:, :, k], J[:, :, t2] * tau(q)[:, 1][:, None])
+
+
+def test_parameter_names_follow_the_study():
+    names = model("ur10").parameters.names
+    assert names[:6] == ["base_x", "base_y", "base_z", "base_alpha", "base_beta", "base_gamma"]
+    assert names[6:10] == ["alpha0", "a0", "d1", "theta1"] and names[-6] == "marker_x"
+    assert model("ur5").parameters.names[6:10] == ["alpha1", "a1", "d1", "theta1"]
+
+
+def test_hayati_adds_beta_for_parallel_joints():
+    assert model("ur10", hayati=True).parameters.names[36:] == ["beta2", "beta3"]
