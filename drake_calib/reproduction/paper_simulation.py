@@ -84,45 +84,67 @@ def run(*, scenario: Scenario, progress=None) -> dict:
     lines += ["### Table 8: identifiable sums of dependent groups (mm / deg)", "```",
               sums_table(cal, e_given, PUBLISHED["sums"]), "```", ""]
 
-    # (B) printed table
+    # (B) printed table vs generator table, both with the study's given errors
     setup_b = load_setup("paper-simulation")
     setup_b.robot = "ur10"
+    printed = nominal_model(setup_b).replace(X_MB=model.X_MB)
+    fit_printed = error_stats(printed.poses(meas.q, e_given), meas.X_MR)
+    fit_generator = error_stats(model.poses(meas.q, e_given), meas.X_MR)
     cal_b = calibrate(setup_b, meas)
     after_b = error_stats(cal_b.model.poses(meas.q, cal_b.e), meas.X_MR)
-    lines += ["## B. Published poses with the printed table (d1 = 127.3, a2 = -612.0, a3 = -572.3)", "",
-              "```", format_stats_table({"before": error_stats(cal_b.model.poses(meas.q), meas.X_MR),
-                                         "after": after_b}), "```",
-              "The printed table cannot reach the noise level: the generator used other lengths.", ""]
+    lines += ["## B. Which nominal table generated the published poses", "",
+              "The published poses against the model *with the study's given errors*:", "```",
+              format_stats_table({"printed table + given": fit_printed,
+                                  "generator table + given": fit_generator}), "```",
+              "With the printed table (d1 = 127.3, a2 = -612.0, a3 = -572.3 mm) the given errors "
+              "leave 0.4-0.5 mm; with the generator's lengths only the noise remains. Identifying "
+              "with the printed table absorbs the difference into the DH errors (after: "
+              f"{', '.join(f'{v:.3f}' for v in after_b['mean_abs'])}), so the reported errors of "
+              "d1, a2, a3 then differ from the given ones by 0.7 mm.", ""]
 
     # (C) fresh simulated poses
     rng = np.random.default_rng(scenario.seed)
     unseen = random_configurations(model, 200, rng)
+    seeds = range(scenario.seed, scenario.seed + (3 if scenario.quick else 10))
     fresh = {}
     for label, noise, residual in (
             ("stated U(-0.1, 0.1) on the pose vector", NoiseModel(distribution="uniform"), "euler"),
             ("U(0, 0.1) in the marker frame", NoiseModel(distribution="uniform+", frame="marker"), "log")):
-        say(f"C: fresh poses, noise {label} …")
-        X = simulate(model, meas.q, e_given, noise, seed=scenario.seed)
-        sim = Measurements(pose_ids=meas.pose_ids, q=meas.q, X_MR=X, source=f"simulated ({label})")
+        say(f"C: fresh poses, noise {label}, {len(seeds)} seeds …")
         setup.estimation.rotation_residual = residual
-        c = calibrate(setup, sim)
         X_true = model.poses(meas.q, e_given)
-        fresh[label] = {
-            "status": c.result.status,
-            "vs_measured": error_stats(c.model.poses(meas.q, c.e), X),
-            "vs_truth": error_stats(c.model.poses(meas.q, c.e), X_true),
-            "truth_rms_unseen_mm": truth_rms_mm(model, c.e, e_given, unseen)}
-        lines += [f"## C. Fresh poses at the study's 30 configurations, noise {label}", "", "```",
-                  format_stats_table({"before (vs measured)": error_stats(model.poses(meas.q), X),
-                                      "after vs measured": fresh[label]["vs_measured"],
-                                      "after vs noise-free truth": fresh[label]["vs_truth"]},
+        runs = []
+        for seed in seeds:
+            X = simulate(model, meas.q, e_given, noise, seed=seed)
+            sim = Measurements(pose_ids=meas.pose_ids, q=meas.q, X_MR=X, source=f"simulated ({label})")
+            c = calibrate(setup, sim)
+            runs.append({"status": c.result.status, "before": error_stats(model.poses(meas.q), X),
+                         "vs_measured": error_stats(c.model.poses(meas.q, c.e), X),
+                         "vs_truth": error_stats(c.model.poses(meas.q, c.e), X_true),
+                         "truth_rms_unseen_mm": truth_rms_mm(model, c.e, e_given, unseen)})
+        mean_of = lambda key: [float(np.mean([r[key]["mean_abs"][i] for r in runs])) for i in range(6)]
+        fresh[label] = {"seeds": len(runs), "converged": sum(r["status"] == "converged" for r in runs),
+                        "first_seed": runs[0], "mean_abs_vs_measured": mean_of("vs_measured"),
+                        "mean_abs_vs_truth": mean_of("vs_truth"),
+                        "truth_rms_unseen_mm": float(np.mean([r["truth_rms_unseen_mm"] for r in runs]))}
+        f = fresh[label]
+        lines += [f"## C. Fresh poses at the study's 30 configurations, noise {label}", "",
+                  f"First seed ({scenario.seed}):", "```",
+                  format_stats_table({"before (vs measured)": runs[0]["before"],
+                                      "after vs measured": runs[0]["vs_measured"],
+                                      "after vs noise-free truth": runs[0]["vs_truth"]},
                                      {"after vs measured": PUBLISHED["after"]}), "```",
+                  f"Mean over {len(runs)} seeds ({f['converged']} converged), mean |error| per axis: "
+                  f"vs measured {', '.join(f'{v:.3f}' for v in f['mean_abs_vs_measured'])}; "
+                  f"vs noise-free truth {', '.join(f'{v:.3f}' for v in f['mean_abs_vs_truth'])}. "
                   f"RMS position error against the true robot on 200 unseen configurations: "
-                  f"{fresh[label]['truth_rms_unseen_mm']:.4f} mm.", ""]
+                  f"{f['truth_rms_unseen_mm']:.4f} mm.", ""]
     setup.estimation.rotation_residual = "euler"
     lines += ["Note: against measurements carrying U(-0.1, 0.1) noise the mean |residual| cannot "
               "fall below about a/2 = 0.05 mm; the study's 0.02 matches U(0, 0.1) noise. The "
-              "noise-free comparison is what calibration accuracy means.", ""]
+              "comparison with the noise-free truth is what calibration accuracy means. With "
+              "U(0, 0.1) noise the marker parameters absorb the noise's mean (0.05 mm, 0.05 deg), "
+              "so the truth comparison shows that bias.", ""]
 
     # (D) sweep
     say("D: sweeping the given errors from -1 to +1 …")
@@ -171,7 +193,8 @@ def run(*, scenario: Scenario, progress=None) -> dict:
 
     result = {"published_data": {"before": before, "after": after, "status": cal.result.status,
                                  "rank": cal.result.identifiability.rank},
-              "printed_table_after": after_b, "fresh": fresh,
+              "printed_table_with_given_errors": fit_printed,
+              "generator_table_with_given_errors": fit_generator, "fresh": fresh,
               "sweep": {"cases": len(values), "converged": conv, "worst_truth_rms_mm_noise_free": worst_free,
                         "worst_truth_rms_mm_noisy": worst_noisy},
               "monte_carlo": {k: {kk: vv for kk, vv in v.items() if kk != "ratios"} for k, v in mc.items()}}
