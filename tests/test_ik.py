@@ -99,6 +99,10 @@ def test_wrist_singularity_still_solves(name, q5):
     sols = ur_analytic_ik(table, X)
     assert_reproduces(table, sols, X)
     assert np.any(np.abs(wrapped_diff(sols[:, 4], q5)) < 1e-6)
+    gaps = [np.abs(wrapped_diff(a, b)).max() for a, b in itertools.combinations(sols, 2)]
+    assert min(gaps, default=1.0) > 1e-9                      # coincident branches returned once
+    if q5 in (0.0, np.pi):                                    # exactly singular: q6 free, set to 0
+        assert np.all(sols[np.abs(np.sin(sols[:, 4])) < 1e-12, 5] == 0.0)
 
 
 @pytest.mark.parametrize("name", ROBOTS)

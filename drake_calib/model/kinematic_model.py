@@ -209,6 +209,36 @@ class KinematicModel:
             self._segs = segs
         return self._segs
 
+    def _constant_segments(self, e: np.ndarray) -> dict:
+        """Per constant run: its 4×4 product, and for each parameter in it the local axis and
+        origin before its op. Depends on e only, so it is cached for the last e (IK and
+        compensation evaluate many configurations with one e)."""
+        key = e.tobytes()
+        cached = getattr(self, "_const_cache", None)
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        out = {}
+        for kind, seg in self._segments():
+            if kind != "const":
+                continue
+            C = np.eye(4)
+            ks, axes, origins, rots = [], [], [], []
+            for op in seg:
+                if op.kind == "F":
+                    C = C @ op.matrix
+                    continue
+                value = op.const + sum(e[k] for k, _ in op.params)
+                for k, _ in op.params:
+                    ks.append(k)
+                    axes.append(C[:3, op.axis].copy())
+                    origins.append(C[:3, 3].copy())
+                    rots.append(op.kind == "R")
+                C = C @ _elementary(op.kind, op.axis, value)
+            out[id(seg)] = (C, ks, np.array(axes).T.reshape(3, -1), np.array(origins).T.reshape(3, -1),
+                            np.array(rots, bool))
+        self._const_cache = (key, out)
+        return out
+
     def _evaluate(self, q, e, jacobian: bool):
         q = self._check_q(q)
         e = self.zero() if e is None else np.asarray(e, dtype=float)
@@ -223,6 +253,7 @@ class KinematicModel:
             col_origin = np.zeros((N, P, 3))
             col_coef = np.ones((N, P))
             col_rot = np.zeros(P, dtype=bool)
+        consts = self._constant_segments(e)
         for kind, seg in self._segments():
             if kind == "joint":
                 op = seg
@@ -240,24 +271,13 @@ class KinematicModel:
                 continue
             # a run of configuration-independent ops: one constant 4×4, with the local frame
             # before each parameterised op kept for the Jacobian columns
-            C = np.eye(4)
-            ks, axes, origins = [], [], []
-            for op in seg:
-                if op.kind == "F":
-                    C = C @ op.matrix
-                    continue
-                value = op.const + sum(e[k] for k, _ in op.params)
-                for k, _ in op.params:
-                    ks.append(k)
-                    axes.append(C[:3, op.axis].copy())
-                    origins.append(C[:3, 3].copy())
-                    if jacobian:
-                        col_rot[k] = op.kind == "R"
-                C = C @ _elementary(op.kind, op.axis, value)
+            C, ks, axes, origins, rots = consts[id(seg)]
+            if jacobian:
+                col_rot[ks] = rots
             if jacobian and ks:
                 R, p = X[:, :3, :3], X[:, :3, 3]
-                col_axis[:, ks] = np.swapaxes(R @ np.array(axes).T, 1, 2)
-                col_origin[:, ks] = p[:, None, :] + np.swapaxes(R @ np.array(origins).T, 1, 2)
+                col_axis[:, ks] = np.swapaxes(R @ axes, 1, 2)
+                col_origin[:, ks] = p[:, None, :] + np.swapaxes(R @ origins, 1, 2)
             X = X @ C
         if self._scale_index is not None:
             s = 1.0 + e[self._scale_index]
@@ -276,6 +296,42 @@ class KinematicModel:
             J[:, :3, :] *= s[None, :, None]
             for a, k in enumerate(self._scale_index):
                 J[:, a, k] = p_end[:, a]
+        return X, J
+
+    def pose_and_joint_jacobian(self, q, e=None) -> tuple[np.ndarray, np.ndarray]:
+        """One configuration, fast (for IK): X_MR (4×4) and the spatial Jacobian (6×n) of
+        [p_M; φ] with respect to the joint angles. With compliance or harmonic terms the effective
+        angle depends on q through them too; the columns then ignore that (small) dependence."""
+        q = np.asarray(q, float).reshape(-1)
+        e = self.zero() if e is None else np.asarray(e, dtype=float)
+        consts = self._constant_segments(e)
+        feats = None
+        X = np.eye(4)
+        axes, origins = [], []
+        for kind, seg in self._segments():
+            if kind == "const":
+                X = X @ consts[id(seg)][0]
+                continue
+            value = seg.const + (q[seg.joint] if seg.joint >= 0 else 0.0)
+            for k, feat in seg.params:
+                if feat == "one":
+                    value += e[k]
+                else:
+                    if feats is None:
+                        feats = {f: v[0] for f, v in self._features(q[None]).items()}
+                    value += feats[feat] * e[k]
+            if seg.joint >= 0:
+                axes.append(X[:3, seg.axis].copy())
+                origins.append(X[:3, 3].copy())
+            X = X @ _elementary(seg.kind, seg.axis, value)
+        if self._scale_index is not None:
+            s = 1.0 + e[self._scale_index]
+            p_end = X[:3, 3].copy()
+            X[:3, 3] = p_end * s
+        else:
+            s, p_end = np.ones(3), X[:3, 3]
+        W = np.array(axes).T
+        J = np.vstack([np.cross(W.T, p_end - np.array(origins)).T * s[:, None], W])
         return X, J
 
     def residuals(self, q, X_meas, e=None, rotation: str = "log", seq: str = "XYZ") -> np.ndarray:

@@ -1,0 +1,301 @@
+"""Inverse kinematics for UR-type arms: closed-form nominal branches, then refinement on the
+calibrated model (the compensation recipe of SPEC §6). SI units (m, rad).
+
+* :func:`ur_analytic_ik` — all (up to 8) closed-form solutions of the *nominal* table for a
+  flange pose ``X_BE``. Modified or standard DH: the table is rewritten as
+  ``X_BE = X_pre · Π Rz(q_i + θ_i) C_i`` with constant ``C_i = Tz(d_i) Tx(a_i) Rx(α_i)``
+  (modified rows ``Rx(α_{i-1}) Tx(a_{i-1}) Rz Tz(d_i)`` regroup so, ``X_pre = Rx(α_0) Tx(a_0)``).
+  UR-like: cos α_1 = cos α_4 = cos α_5 = 0, α_2 = α_3 = 0 (joints 2-3-4 parallel), a_5 = 0,
+  a_2, a_3 ≠ 0. q1 from the wrist point's offset along the parallel axes, q5 from the joint-6
+  axis, q6 from the rest of the rotation, q2-q3-q4 from a planar two-link problem.
+* :func:`choose_branch` — least motion (**max-abs** joint change, ties: 2-norm) inside limits.
+* :func:`refine_ik` — Levenberg-Marquardt on ``model.poses(q, e)``; :func:`solve_ik` — the
+  recipe. Marker targets ``X_MR`` are in the tracker frame M (:func:`flange_target_to_marker`).
+"""
+from __future__ import annotations
+
+import collections
+import dataclasses
+import math
+
+import numpy as np
+
+from drake_calib.model.dh import DHTable
+from drake_calib.model.kinematic_model import KinematicModel
+from drake_calib.model.poses import inv_left_jacobian_so3, pose_residual
+
+_ANGLE_TOL = 1e-9     # rad: tolerance of the UR-likeness checks
+_LEN_TOL = 1e-11      # m: a point this far outside a reach boundary still counts as on it
+_VERIFY_TOL = 1e-7    # a closed-form branch whose FK misses by more than this is dropped
+_DEDUP_TOL = 1e-9     # rad: branches closer than this (after wrapping) are the same
+
+
+def _rz(t: float) -> np.ndarray:
+    """Rz(t) as a 4×4 transform."""
+    c, s = math.cos(t), math.sin(t)
+    return np.array([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]])
+
+
+def _inv(X: np.ndarray) -> np.ndarray:
+    """Inverse of one rigid 4×4 transform."""
+    Rt = X[:3, :3].T
+    return np.vstack([np.column_stack([Rt, -Rt @ X[:3, 3]]), [0.0, 0.0, 0.0, 1.0]])
+
+
+def _const(d: float, a: float, alpha: float) -> np.ndarray:
+    """Tz(d) · Tx(a) · Rx(α)."""
+    c, s = math.cos(alpha), math.sin(alpha)
+    return np.array([[1, 0, 0, a], [0, c, -s, 0], [0, s, c, d], [0, 0, 0, 1.0]])
+
+
+def _clamp1(x: float) -> float:
+    return max(-1.0, min(1.0, x))
+
+
+def _wrap(a) -> np.ndarray:
+    """Angles wrapped to (−π, π]."""
+    w = np.pi - (np.pi - np.asarray(a, float)) % (2 * np.pi)
+    return np.where(w <= -np.pi, w + 2 * np.pi, w)   # rounding can land exactly on −π
+
+
+# standard form: X_pre, C_1..C_6, θ offsets, α_1..α_6, inverses of X_pre, C_4..C_6 ("pre", 3, 4, 5)
+_URChain = collections.namedtuple("_URChain", "pre C theta alpha inv")
+_CACHE: dict[int, tuple[DHTable, _URChain]] = {}
+
+
+def _ur_chain(table: DHTable) -> _URChain:
+    """Rewrite ``table`` in the standard form and check that it is UR-like (else ValueError).
+    Cached per table object (tables are frozen)."""
+    hit = _CACHE.get(id(table))
+    if hit is not None and hit[0] is table:
+        return hit[1]
+    if table.num_joints != 6:
+        raise ValueError(f"table {table.name!r} is not UR-like: {table.num_joints} joints, not 6")
+    d, a, al, pre = table.d, table.a, table.alpha, np.eye(4)
+    if table.convention == "modified":      # Rx(α_i) Tx(a_i) of row i+1 closes standard row i
+        pre = _const(0.0, a[0], al[0])
+        a, al = np.append(a[1:], 0.0), np.append(al[1:], 0.0)
+    C = tuple(_const(d[i], a[i], al[i]) for i in range(6))
+    problems = [f"alpha_{k + 1} = {math.degrees(al[k]):.6g} deg must be ±90"
+                for k in (0, 3, 4) if abs(math.cos(al[k])) > _ANGLE_TOL]
+    problems += [f"alpha_{k + 1} = {math.degrees(al[k]):.6g} deg must be 0 (joints 2-3-4 parallel)"
+                 for k in (1, 2) if abs(math.sin(al[k])) > _ANGLE_TOL or math.cos(al[k]) < 0]
+    problems += [f"a_{k + 1} = {a[k]:.6g} m must be non-zero (two-link arm)"
+                 for k in (1, 2) if abs(a[k]) < 1e-6]
+    if abs(a[4]) > 1e-12:
+        problems.append(f"a_5 = {a[4]:.6g} m must be 0 (axes 5 and 6 intersect)")
+    if problems:
+        raise ValueError(f"table {table.name!r} ({table.convention} DH) is not UR-like in "
+                         "standard form: " + "; ".join(problems))
+    inv = {"pre": _inv(pre), 3: _inv(C[3]), 4: _inv(C[4]), 5: _inv(C[5])}
+    ch = _URChain(pre, C, np.array(table.theta, float), np.array(al), inv)
+    if len(_CACHE) > 32:
+        _CACHE.clear()
+    _CACHE[id(table)] = (table, ch)
+    return ch
+
+
+def _chain_fk(ch: _URChain, phi: np.ndarray) -> np.ndarray:
+    """Flange poses (k, 4, 4) of the standard-form chain for absolute angles φ (k, 6)."""
+    X, c, s = ch.pre, np.cos(phi), np.sin(phi)
+    for i in range(6):
+        Rz = np.tile(np.eye(4), (len(phi), 1, 1))
+        Rz[:, 0, 0], Rz[:, 0, 1], Rz[:, 1, 0], Rz[:, 1, 1] = c[:, i], -s[:, i], s[:, i], c[:, i]
+        X = X @ Rz @ ch.C[i]
+    return X
+
+
+def _best_free_phi6(planar, a2: float, a3: float, phi6_pref: float) -> float:
+    """At a wrist singularity: a φ6 for which the elbow can reach, the one with the elbow cosine
+    nearest 0. The planar target is p0 + pc·cos φ6 + ps·sin φ6, a circle of radius
+    R = |pc| = |ps| (axis 6 ∥ planar joints), so ρ² = |p0|² + R² + 2R|p0|·cos(φ6 − t0)."""
+    p = [planar(t)[0][:2, 3] for t in (0.0, math.pi / 2, math.pi)]
+    p0, pc, ps = (p[0] + p[2]) / 2, (p[0] - p[2]) / 2, p[1] - (p[0] + p[2]) / 2
+    R, n0 = (np.linalg.norm(pc) + np.linalg.norm(ps)) / 2, np.linalg.norm(p0)
+    if R * n0 < 1e-15:
+        return phi6_pref
+    rho2 = min(max(a2 * a2 + a3 * a3, (n0 - R) ** 2), (n0 + R) ** 2)
+    cosv = _clamp1((rho2 - n0 * n0 - R * R) / (2 * R * n0))
+    return math.atan2(p0 @ ps, p0 @ pc) + math.acos(cosv)
+
+
+def ur_analytic_ik(table: DHTable, X_BE, *, nearest: bool = False) -> np.ndarray:
+    """All closed-form joint solutions (k, 6), k ≤ 8, of a UR-like nominal ``table`` reaching the
+    flange pose ``X_BE`` (4×4, base frame, m); θ offsets included, angles wrapped to (−π, π].
+    Empty (0, 6) if out of reach; each branch is checked by FK and coincident branches (shoulder,
+    elbow, wrist boundaries) are returned once. At a wrist singularity (sin q5 = 0) q6 is free and
+    set to 0 where the elbow can reach. ValueError if the table is not UR-like. ``nearest=True``
+    clamps out-of-range cosines/sines and skips the FK check instead: approximate configurations
+    for a pose just outside the nominal workspace, only as seeds for :func:`refine_ik`."""
+    tol = math.inf if nearest else _LEN_TOL
+    ch = _ur_chain(table)
+    X_BE = np.asarray(X_BE, float)
+    if X_BE.shape != (4, 4) or not np.all(np.isfinite(X_BE)):
+        raise ValueError("X_BE must be a finite 4×4 pose")
+    C1, C2, C3, C4 = ch.C[:4]
+    s1, s4, s5 = (math.sin(ch.alpha[k]) for k in (0, 3, 4))
+    a2, a3 = C2[0, 3], C3[0, 3]
+    D = C2[2, 3] + C3[2, 3] + C4[2, 3]                   # offset along the parallel axes
+    W = ch.inv["pre"] @ X_BE @ ch.inv[5]                 # = X_05 · Rz(φ6): origin on axis 6
+    o5, R_W = W[:3, 3], W[:3, :3]
+    r, psi = math.hypot(o5[0], o5[1]), math.atan2(o5[1], o5[0])
+    if r < abs(D) - tol:                                 # inside the cylinder |offset| = D
+        return np.zeros((0, 6))
+    u = math.asin(_clamp1(s1 * D / max(r, 1e-300)))
+    phi1s = [psi + u, psi + math.pi - u] if r >= 1e-12 else [0.0]   # on axis 1 (D = 0): q1 free
+    C5i, C4i, sols = ch.inv[4], ch.inv[3], []
+    for phi1 in phi1s:
+        X01 = _rz(phi1) @ C1
+        X01i = _inv(X01)
+        row = X01[:3, 2] @ R_W                           # z_1ᵀ R_W: third row of R_01ᵀ R_W
+        s5abs = math.hypot(row[0], row[1])               # |sin φ5|, cos φ5 = −s4·s5·row[2]
+        for phi5 in (math.atan2(s5abs, -s4 * s5 * row[2]), math.atan2(-s5abs, -s4 * s5 * row[2])):
+            sg = s4 * (1.0 if math.sin(phi5) >= 0 else -1.0)
+            K = C5i @ _rz(-phi5)
+
+            def planar(phi6):              # Y = Rz φ2 · C2 · Rz φ3 · C3 · Rz φ4 and cos φ3
+                Y = X01i @ W @ _rz(-phi6) @ K @ C4i
+                return Y, (Y[0, 3] ** 2 + Y[1, 3] ** 2 - a2 * a2 - a3 * a3) / (2 * a2 * a3)
+
+            phi6 = math.atan2(-sg * row[1], sg * row[0]) if s5abs >= 1e-12 else ch.theta[5]
+            Y, c3 = planar(phi6)
+            if s5abs < 1e-12 and abs(c3) > 1.0 + 1e-12:  # wrist singular, q6 free: q6 = 0 unless
+                phi6 = _best_free_phi6(planar, a2, a3, phi6)   # the elbow then cannot reach
+                Y, c3 = planar(phi6)
+            px, py = Y[0, 3], Y[1, 3]
+            rho, lo, hi = math.hypot(px, py), abs(a2 - a3), abs(a2 + a3)
+            if not lo - tol <= rho <= hi + tol:          # elbow cannot reach
+                continue
+            c3 = _clamp1(c3)
+            s3 = math.sqrt(max(0.0, (rho - lo) * (rho + lo) * (hi - rho) * (hi + rho)))
+            s3 /= abs(2 * a2 * a3)                       # |sin φ3| without cancellation
+            for phi3 in (math.atan2(s3, c3), math.atan2(-s3, c3)):
+                phi2 = (math.atan2(py, px)
+                        - math.atan2(a3 * math.sin(phi3), a2 + a3 * math.cos(phi3)))
+                phi4 = math.atan2(Y[1, 0], Y[0, 0]) - phi2 - phi3
+                sols.append([phi1, phi2, phi3, phi4, phi5, phi6])
+    phi = np.array(sols).reshape(-1, 6)
+    err = np.abs(_chain_fk(ch, phi)[:, :3, :] - X_BE[:3, :]).max(axis=(1, 2))
+    qs = _wrap((phi if nearest else phi[err <= _VERIFY_TOL]) - ch.theta)
+    keep = [i for i in range(len(qs))
+            if not any(np.abs(_wrap(qs[i] - qs[j])).max() < _DEDUP_TOL for j in range(i))]
+    return qs[keep].reshape(-1, 6)
+
+
+def rank_branches(solutions, q_current, lower=None, upper=None) -> np.ndarray:
+    """Admissible branches (k, n), least motion first (see :func:`choose_branch`); a solution
+    with a joint that has no 2π-representative inside the limits is dropped."""
+    sol = np.atleast_2d(np.asarray(solutions, float))
+    qc = np.asarray(q_current, float)
+    lo = np.full(qc.shape, -np.inf) if lower is None else np.asarray(lower, float)
+    hi = np.full(qc.shape, np.inf) if upper is None else np.asarray(upper, float)
+    k_lo = np.ceil((lo - 1e-12 - sol) / (2 * np.pi))
+    k_hi = np.floor((hi + 1e-12 - sol) / (2 * np.pi))
+    k = np.clip(np.round((qc - sol) / (2 * np.pi)), k_lo, k_hi)   # distance is convex in k
+    reps = (sol + 2 * np.pi * k)[~np.any(k_lo > k_hi, axis=1)]
+    dq = np.abs(reps - qc)
+    order = np.lexsort((np.linalg.norm(dq, axis=1), dq.max(axis=1)))
+    return reps[order]
+
+
+def choose_branch(solutions, q_current, lower=None, upper=None) -> np.ndarray:
+    """The branch with the least joint motion from ``q_current``: each joint is shifted by 2π·k
+    to its representative nearest ``q_current`` inside [lower, upper] (``None``: unlimited);
+    motion is the **max-abs** joint change (ties: 2-norm). ValueError if none fits the limits."""
+    ranked = rank_branches(solutions, q_current, lower, upper)
+    if len(ranked) == 0:
+        raise ValueError(f"none of {len(np.atleast_2d(solutions))} IK branches is within the limits")
+    return ranked[0]
+
+
+@dataclasses.dataclass(frozen=True)
+class IKInfo:
+    """Outcome of an IK solve: errors of the final pose in m and rad (geodesic angle)."""
+    converged: bool
+    iterations: int
+    position_error: float
+    angle_error: float
+    message: str
+    q_nominal: np.ndarray | None = None   # the chosen nominal branch (solve_ik only)
+    num_branches: int = 0                 # closed-form branches found (solve_ik only)
+
+
+def refine_ik(model: KinematicModel, X_MR_target, q0, e=None, *, tol_pos: float = 1e-9,
+              tol_rot: float = 1e-8, max_iter: int = 20) -> tuple[np.ndarray, IKInfo]:
+    """Levenberg-Marquardt from ``q0`` so that ``model.poses(q, e)`` reaches the marker target
+    ``X_MR_target`` (4×4, frame M). Residual: :func:`~drake_calib.model.poses.pose_residual`;
+    its q-Jacobian is the ``theta{i}`` columns of the model's exact Jacobian (exact for the
+    geometric model, an approximation with compliance/harmonic terms). ``converged`` is True only
+    if both tolerances (position norm in m, rotation-vector norm in rad) are met."""
+    target, q = np.asarray(X_MR_target, float), np.array(q0, dtype=float)
+    if target.shape != (4, 4) or not np.all(np.isfinite(target)) or not np.all(np.isfinite(q)):
+        raise ValueError("refine_ik needs a finite 4×4 target and finite q0")
+    lam = 1e-12                       # LM damping, relative to diag(JᵀJ)
+
+    def evaluate(qv):
+        X, Jq = model.pose_and_joint_jacobian(qv, e)
+        r = pose_residual(X, target)
+        Jq[3:] = inv_left_jacobian_so3(r[3:]) @ Jq[3:]
+        return r, Jq
+
+    def errors(r):
+        return float(np.linalg.norm(r[:3])), float(np.linalg.norm(r[3:]))
+
+    r, J = evaluate(q)
+    it, msg = 0, f"not converged in {max_iter} iterations"
+    while it < max_iter:
+        ep, er = errors(r)
+        if ep <= tol_pos and er <= tol_rot:
+            break
+        it += 1
+        JtJ, g = J.T @ J, J.T @ r
+        while lam <= 1e8:             # damped Gauss-Newton step; raise damping until it descends
+            dq = -np.linalg.solve(JtJ + lam * (np.diag(np.diag(JtJ)) + 1e-12 * np.eye(len(q))), g)
+            r_new, J_new = evaluate(q + dq)
+            if np.all(np.isfinite(r_new)) and r_new @ r_new < r @ r:
+                q, r, J, lam = q + dq, r_new, J_new, max(lam / 10, 1e-15)
+                break
+            lam *= 10
+        else:
+            msg = "stalled: no step reduces the pose error (target out of reach of the model?)"
+            break
+    ep, er = errors(r)
+    ok = bool(ep <= tol_pos and er <= tol_rot and np.all(np.isfinite(q)))
+    return q, IKInfo(converged=ok, iterations=it, position_error=ep, angle_error=er,
+                     message="converged" if ok else msg)
+
+
+def flange_target_to_marker(model: KinematicModel, X_BE) -> np.ndarray:
+    """Marker target in M for a flange target in the robot base frame: ``X_MB · X_BE · X_ER``."""
+    return model.X_MB @ np.asarray(X_BE, float) @ model.X_ER
+
+
+def solve_ik(model: KinematicModel, e, X_MR_target, q_current, lower=None, upper=None,
+             **refine_kwargs) -> tuple[np.ndarray, IKInfo]:
+    """Compensated joints for the marker target ``X_MR_target`` (SPEC §6): nominal closed-form IK
+    on ``X_BE = X_MB⁻¹ · X_MR · X_ER⁻¹``, branches by least motion from ``q_current`` inside
+    [lower, upper] (default: the table's limits), then :func:`refine_ik` with errors ``e``; if a
+    branch does not converge or leaves the limits the next is tried. A target outside the nominal
+    workspace is seeded by ``nearest`` branches and reported ``converged=False`` unless reached.
+    ValueError if no branch lies within the limits."""
+    t, X_MR_target = model.table, np.asarray(X_MR_target, float)
+    lower = t.lower if lower is None else np.asarray(lower, float)
+    upper = t.upper if upper is None else np.asarray(upper, float)
+    X_BE = _inv(model.X_MB) @ X_MR_target @ _inv(model.X_ER)
+    sols, note = ur_analytic_ik(t, X_BE), ""
+    if len(sols) == 0:   # just outside the nominal workspace: the calibrated one may reach it
+        sols, note = ur_analytic_ik(t, X_BE, nearest=True), "; target outside the nominal workspace"
+    ranked = rank_branches(sols, q_current, lower, upper)
+    if len(ranked) == 0:
+        raise ValueError(f"none of the {len(sols)} IK branches lies within the joint limits")
+    first = None
+    for q_nom in ranked:
+        q, info = refine_ik(model, X_MR_target, q_nom, e, **refine_kwargs)
+        inside = bool(np.all(q >= lower - 1e-12) and np.all(q <= upper + 1e-12))
+        msg = info.message + note + ("" if inside else "; refined joints leave the limits")
+        info = dataclasses.replace(info, converged=info.converged and inside, message=msg,
+                                   q_nominal=q_nom, num_branches=len(sols))
+        if info.converged:
+            return q, info
+        first = first or (q, info)
+    return first
