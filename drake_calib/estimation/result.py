@@ -48,12 +48,21 @@ class IdentificationResult:
         return np.sqrt(np.clip(np.diag(self.covariance), 0.0, None))
 
     @property
+    def accepted(self) -> np.ndarray:
+        """Poses the estimate rests on (not down-weighted below ½ by a robust loss)."""
+        return self.pose_weights >= 0.5
+
+    @property
     def rms_position_mm(self) -> float:
-        return float(np.sqrt(np.mean(np.sum(self.residuals[:, :3] ** 2, 1))) * 1e3)
+        """RMS position residual over the accepted poses (mm)."""
+        r = self.residuals[self.accepted, :3]
+        return float(np.sqrt(np.mean(np.sum(r**2, 1))) * 1e3) if len(r) else float("nan")
 
     @property
     def rms_angle_deg(self) -> float:
-        return float(np.degrees(np.sqrt(np.mean(np.sum(self.residuals[:, 3:] ** 2, 1)))))
+        """RMS rotation residual over the accepted poses (deg)."""
+        r = self.residuals[self.accepted, 3:]
+        return float(np.degrees(np.sqrt(np.mean(np.sum(r**2, 1))))) if len(r) else float("nan")
 
     def summary(self, names) -> str:
         lines = [f"{self.method}: {self.status} ({self.message}); {self.iterations} iterations, "
@@ -61,7 +70,7 @@ class IdentificationResult:
                  f"residual RMS {self.rms_position_mm:.4f} mm, {self.rms_angle_deg:.4f} deg; "
                  f"noise estimate {self.sigma_factor:.3f} x assumed; "
                  f"rank {self.identifiability.rank}; outliers: "
-                 f"{list(np.flatnonzero(self.outliers) + 1) or 'none'}"]
+                 f"{[int(i) + 1 for i in np.flatnonzero(self.outliers)] or 'none'}"]
         return "\n".join(lines)
 
 
