@@ -9,19 +9,18 @@ import json
 
 
 def cmd_campaign(args, progress) -> int:
-    from drake_calib.systems import campaign
+    import dataclasses
 
-    scenario = campaign.load_scenario(args.scenario) if args.scenario else campaign.Scenario()
-    for field in ("seed", "num_configurations", "num_validation", "output_csv", "meshcat_html"):
-        v = getattr(args, field, None)
-        if v is not None:
-            setattr(scenario, field, v)
-    out = campaign.run(scenario=scenario, progress=progress)
-    if args.json:
-        print(json.dumps(out))
-    else:
-        print(campaign.format_summary(out))
-    return 0
+    from drake_calib.systems.campaign import Scenario, run
+    from drake_calib.systems.campaign_summary import format_summary, load_scenario
+
+    scenario = load_scenario(args.scenario) if args.scenario else Scenario()
+    overrides = {f: getattr(args, f) for f in ("seed", "num_configurations", "num_validation",
+                                               "output_csv", "meshcat_html")}
+    scenario = dataclasses.replace(scenario, **{k: v for k, v in overrides.items() if v is not None})
+    out = run(scenario=scenario, progress=progress)
+    print(json.dumps(out) if args.json else format_summary(out))
+    return 0 if out["status"] == "converged" else 3
 
 
 def cmd_compensate(args, progress) -> int:
