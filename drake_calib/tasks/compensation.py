@@ -1,0 +1,299 @@
+"""Compensation (SPEC §6): joint targets that make the *calibrated* robot reach planned poses.
+
+Per target: closed-form IK of the **nominal** table, the branch with the least joint motion from
+the current configuration inside the joint limits, then Levenberg–Marquardt on the calibrated
+model until its forward kinematics reach the target (1e-10 m, 1e-10 rad). The nominal joints are
+what an uncalibrated controller sends; the difference is the *correction*. Targets are either
+
+* ``frame="flange"`` (default): flange poses ``X_BE`` in the **robot base frame**. The calibrated
+  base is ``X_MB·ΔT_B`` in M, so the flange pose in the base frame is
+  ``inv(X_MB·ΔT_B)·X_MR(q, e)·inv(X_ER·ΔT_R)`` (:func:`calibrated_flange_pose`) and the marker
+  target refined on is ``X_MR* = X_MB·ΔT_B·X_BE·X_ER·ΔT_R``; tracker-scale terms (the tracker's,
+  not the robot's) are zeroed; or ``frame="marker"``: marker poses ``X_MR`` in the tracker frame M.
+
+Targets CSV (``#`` comments; units in the names): ``target,x_mm|m,y,z,rx_deg|rad,ry,rz`` and
+optionally ``j1_deg|rad..j6`` (``rx, ry, rz``: the caller's scipy Euler sequence, default ``"XYZ"``
+intrinsic). Filled joint columns give a row's current configuration; empty ones mean the previous
+accepted solution (first row: ``q_start``, else the first nominal branch). Output CSV: ``target,
+j*_deg, nominal_j*_deg, correction_j*_deg, pred_pos_std_mm, pred_rot_std_deg, pos_error_mm,
+rot_error_deg`` (std of the marker pose from the model covariance, :func:`predicted_pose_std`).
+
+A target is **refused** when it is out of reach (no IK branch, or no convergence), violates the
+joint limits, needs a correction above ``max_correction_deg`` on a joint, or has a predicted
+position std above ``max_position_std_mm``. :func:`compensate` reports refusals per result;
+:func:`compensate_file` then raises :class:`InputError` naming the line and writes nothing.
+"""
+from __future__ import annotations
+
+import collections
+import csv
+import dataclasses
+import math
+import os
+import re
+import tempfile
+import time
+
+import numpy as np
+
+from drake_calib.errors import InputError
+from drake_calib.estimation.result import predicted_pose_std
+from drake_calib.io.model_file import CalibratedModel, load_model
+from drake_calib.model.dh import forward_kinematics
+from drake_calib.model.kinematic_model import frame_error
+from drake_calib.model.poses import check_sequence, euler_to_matrix, invert, make_pose, pose_residual
+from drake_calib.tasks.ik import rank_branches, refine_ik, ur_analytic_ik
+
+FRAMES = ("flange", "marker")
+NEAR_MISS = 0.02   # m: a target the nominal arm misses by more is unreachable
+_LEN, _ANG = {"mm": 1e-3, "m": 1.0}, {"deg": math.pi / 180.0, "rad": 1.0}
+
+
+Targets = collections.namedtuple("Targets", "labels X q_current lines")
+Targets.__doc__ = ("Targets read from a CSV: labels, poses X (N, 4, 4; SI), per-row current "
+                   "configuration (rad, or None) and the 1-based file line of every row.")
+
+
+@dataclasses.dataclass(frozen=True)
+class CompensationResult:
+    """Outcome for one target, SI: nominal branch and compensated joints (rad), the error of the
+    reached pose against the target in the target's frame (m, geodesic rad), the predicted std of
+    the marker pose at ``q`` (m, rad); ``refused`` with ``reasons`` when ``q`` must not be sent."""
+
+    label: str
+    q_nominal: np.ndarray | None
+    q: np.ndarray | None
+    position_error: float
+    angle_error: float
+    pred_position_std: float
+    pred_angle_std: float
+    reasons: tuple = ()
+    time_s: float = 0.0
+    refused = property(lambda self: bool(self.reasons))
+    correction = property(lambda self: None if self.q is None or self.q_nominal is None
+                          else self.q - self.q_nominal, doc="q − q_nominal (rad)")
+
+
+def _robot_frames(cal: CalibratedModel, zero_scale: bool = True):
+    """(e, X_MB·ΔT_B, X_ER·ΔT_R): the errors (tracker-scale terms zeroed: they describe the
+    tracker, not the robot), the calibrated base in M and the calibrated marker on the flange."""
+    P, m, e = cal.model.parameters, cal.model, np.array(cal.e, float)
+    e[P.group_indices("scale") if zero_scale else []] = 0.0
+    return (e, m.X_MB @ frame_error(e[P.group_indices("base")]),
+            m.X_ER @ frame_error(e[P.group_indices("marker")]))
+
+
+def calibrated_flange_pose(cal: CalibratedModel, q) -> np.ndarray:
+    """Flange poses (N, 4, 4) of the calibrated robot in its base frame:
+    ``inv(X_MB·ΔT_B) · X_MR(q, e) · inv(X_ER·ΔT_R)`` (tracker scale zeroed)."""
+    e, B, R = _robot_frames(cal)
+    return invert(B) @ cal.model.poses(q, e) @ invert(R)
+
+
+def flange_to_marker_target(cal: CalibratedModel, X_BE) -> np.ndarray:
+    """Marker target in M of a flange target in the base frame: ``X_MB·ΔT_B·X_BE·X_ER·ΔT_R``."""
+    _, B, R = _robot_frames(cal)
+    return B @ np.asarray(X_BE, float) @ R
+
+
+def compensate(cal: CalibratedModel, targets, q_start=None, *, frame: str = "flange",
+               q_current=None, labels=None, max_correction_deg: float = 1.0,
+               max_position_std_mm: float | None = None, lower=None,
+               upper=None) -> list[CompensationResult]:
+    """Compensated joints for each target (4×4, SI; see the module docstring for ``frame``).
+
+    In order; target k starts from ``q_current[k]`` (a list, None entries allowed), else the
+    previous accepted solution, else ``q_start``, else the first nominal branch. ``lower``/``upper``
+    default to the table's limits. A refused target does not raise: its result says why."""
+    model, t = cal.model, cal.model.table
+    if frame not in FRAMES or (q_start is not None and np.shape(q_start) != (t.num_joints,)):
+        raise InputError(f"frame must be one of {FRAMES} (got {frame!r}) and q_start None or "
+                         f"{t.num_joints} joint angles (got shape {np.shape(q_start)})")
+    lo, hi = (t.lower if lower is None else np.asarray(lower, float),
+              t.upper if upper is None else np.asarray(upper, float))
+    X_all = np.asarray(targets, float).reshape(-1, 4, 4)
+    labels = [str(k + 1) for k in range(len(X_all))] if labels is None else list(labels)
+    e, B, R = _robot_frames(cal, zero_scale=frame == "flange")
+    q_prev, out = (None if q_start is None else np.asarray(q_start, float)), []
+    for k, X in enumerate(X_all):
+        t0 = time.perf_counter()
+        X_BE_nom = X if frame == "flange" else invert(model.X_MB) @ X @ invert(model.X_ER)
+        try:    # just outside the nominal workspace: approximate seeds (calibrated may reach)
+            sols = ur_analytic_ik(t, X_BE_nom)
+            sols = sols if len(sols) else _near_seeds(t, X_BE_nom)
+        except ValueError as exc:
+            raise InputError(f"compensation needs a UR-like robot: {exc}") from None
+        qc = q_current[k] if q_current is not None and q_current[k] is not None else q_prev
+        ranked = rank_branches(sols, sols[0] if qc is None else qc, lo, hi) if len(sols) else sols
+        res = _refine(model, e, B @ X @ R if frame == "flange" else X, ranked, lo, hi, len(sols),
+                      labels[k])
+        if not res.refused:
+            X_got = model.poses(res.q, e)[0]
+            r = pose_residual(invert(B) @ X_got @ invert(R) if frame == "flange" else X_got, X)
+            std = predicted_pose_std(model, cal.covariance, res.q[None], e)[0]
+            corr, reasons = np.degrees(np.abs(res.correction)), []
+            if corr.max() > max_correction_deg:
+                reasons.append(f"correction {corr.max():.4g} deg on joint {np.argmax(corr) + 1} "
+                               f"exceeds the bound {max_correction_deg:g} deg")
+            if max_position_std_mm is not None and std[0] * 1e3 > max_position_std_mm:
+                reasons.append(f"predicted position std {std[0] * 1e3:.4g} mm exceeds the bound "
+                               f"{max_position_std_mm:g} mm")
+            res = dataclasses.replace(res, position_error=float(np.linalg.norm(r[:3])),
+                                      angle_error=float(np.linalg.norm(r[3:])),
+                                      pred_position_std=float(std[0]),
+                                      pred_angle_std=float(std[1]), reasons=tuple(reasons))
+            q_prev = q_prev if res.refused else res.q
+        out.append(dataclasses.replace(res, time_s=time.perf_counter() - t0))
+    return out
+
+
+def _near_seeds(table, X_BE) -> np.ndarray:
+    """Approximate branches for a target the nominal arm misses by at most ``NEAR_MISS``."""
+    seeds = ur_analytic_ik(table, X_BE, nearest=True)
+    miss = [np.linalg.norm(forward_kinematics(table, q)[:3, 3] - X_BE[:3, 3]) for q in seeds]
+    return seeds if len(seeds) and min(miss) <= NEAR_MISS else seeds[:0]
+
+
+def _refine(model, e, X_MR, ranked, lo, hi, num_sols, label) -> CompensationResult:
+    """Refine the ranked nominal branches on the calibrated model; the first good one wins."""
+    nan, first = float("nan"), None
+    if len(ranked) == 0:
+        why = ("unreachable: no IK branch reaches the target" if num_sols == 0 else
+               f"joint limits: none of the {num_sols} IK branches lies within the joint limits")
+        return CompensationResult(label, None, None, nan, nan, nan, nan, (why,))
+    for q_nom in ranked:
+        q, info = refine_ik(model, X_MR, q_nom, e, tol_pos=1e-10, tol_rot=1e-10, max_iter=50)
+        bad = np.flatnonzero((q < lo - 1e-12) | (q > hi + 1e-12))
+        reasons = () if info.converged else (
+            f"unreachable: refinement on the calibrated model {info.message} (error "
+            f"{info.position_error * 1e3:.3g} mm, {math.degrees(info.angle_error):.3g} deg)",)
+        if bad.size and not reasons:
+            j = bad[0]
+            reasons = (f"joint limits: joint {j + 1} at {math.degrees(q[j]):.6g} deg leaves "
+                       f"[{math.degrees(lo[j]):.6g}, {math.degrees(hi[j]):.6g}]",)
+        res = CompensationResult(label, q_nom, q, info.position_error, info.angle_error, nan, nan,
+                                 reasons)
+        if not reasons:
+            return res
+        first = first or res
+    return first
+
+
+# ---------------------------------------------------------------------- files
+def _at(path, line, column=None) -> str:
+    return f"{path}: line {line}" + (f", column {column!r}" if column else "")
+
+
+def _header(path, line, names, num_joints) -> tuple[dict, bool]:
+    """Column name → (index, SI scale); and whether joint columns are present."""
+    cols, units = {}, {}
+    for c, name in enumerate(names):
+        m = re.fullmatch(r"(x|y|z|rx|ry|rz|j([1-9]\d*))_(\w+)", name)
+        key = name if name == "target" else (m.group(1) if m else None)
+        group = None if not m else ("joint" if m.group(2) else "pos" if len(key) == 1 else "rot")
+        table = _LEN if group == "pos" else _ANG
+        if key is None or (group and m.group(3) not in table):
+            raise InputError(f"{_at(path, line, name)}: unknown column (expected target, "
+                             "x/y/z_mm|m, rx/ry/rz_deg|rad, j<k>_deg|rad)")
+        if key in cols or (group and units.setdefault(group, m.group(3)) != m.group(3)):
+            raise InputError(f"{_at(path, line, name)}: duplicate column or mixed units in a group")
+        cols[key] = (c, table[m.group(3)] if group else 1.0)
+    has_j = any(k[0] == "j" for k in cols)
+    for key in ["target", "x", "y", "z", "rx", "ry", "rz"] + [f"j{i + 1}" for i in range(
+            num_joints * has_j)]:
+        if key not in cols:
+            raise InputError(f"{_at(path, line, key)}: missing column")
+    if sum(k[0] == "j" for k in cols) not in (0, num_joints):
+        raise InputError(f"{_at(path, line)}: joint columns must be exactly j1..j{num_joints}")
+    return cols, has_j
+
+
+def read_targets(path, *, euler: str = "XYZ", num_joints: int = 6) -> Targets:
+    """Read a targets CSV (module docstring); every error names the file, line and column."""
+    check_sequence(euler)
+    try:
+        with open(path, encoding="utf-8-sig", newline="") as f:
+            text = f.read().splitlines()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: cannot read targets file: {exc}") from None
+    rows = [(i, [s.strip() for s in next(csv.reader([s]))]) for i, s in enumerate(text, 1)
+            if s.strip() and not s.lstrip().startswith("#")]
+    if not rows:
+        raise InputError(f"{path}: no header line (expected target,x_mm,y_mm,z_mm,rx_deg,…)")
+    names = rows[0][1]
+    cols, has_j = _header(path, rows[0][0], names, num_joints)
+    joints = [f"j{i}" for i in range(1, num_joints + 1)] if has_j else []
+    labels, poses, qs, where = [], [], [], {}
+    for line, f in rows[1:]:
+        if len(f) != len(names):
+            raise InputError(f"{_at(path, line)}: {len(f)} fields but the header has {len(names)}")
+        label = f[cols["target"][0]]
+        if not label or label in where:
+            why = "missing target name" if not label else f"duplicate target (also line {where[label]})"
+            raise InputError(f"{_at(path, line, 'target')}: {why}")
+        where[label] = line
+
+        def num(key):
+            c, scale = cols[key]
+            try:
+                v = float(f[c])
+            except ValueError:
+                v = math.nan
+            if not math.isfinite(v):
+                why = "missing value" if not f[c] else f"not a finite number: {f[c]!r}"
+                raise InputError(f"{_at(path, line, names[c])} (target {label}): {why}")
+            return v * scale
+
+        filled = [bool(f[cols[k][0]]) for k in joints]
+        if any(filled) and not all(filled):
+            raise InputError(f"{_at(path, line, names[cols[joints[filled.index(False)]][0]])} "
+                             f"(target {label}): joint columns must be all filled or all empty")
+        labels.append(label)
+        poses.append(make_pose(euler_to_matrix([num(k) for k in ("rx", "ry", "rz")], euler),
+                               [num(k) for k in ("x", "y", "z")]))
+        qs.append(np.array([num(k) for k in joints]) if any(filled) else None)
+    if not labels:
+        raise InputError(f"{path}: no target rows")
+    return Targets(labels, np.array(poses), qs, list(where.values()))
+
+
+def write_text_atomic(path, text: str) -> None:
+    """Write ``text`` to ``path`` whole or not at all (temp file in the same folder + rename)."""
+    target = os.path.abspath(os.fspath(path))
+    fd, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(target)}.", suffix=".tmp",
+                               dir=os.path.dirname(target))
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
+            f.write(text)
+        os.replace(tmp, target)
+    except BaseException:
+        os.path.exists(tmp) and os.unlink(tmp)
+        raise
+
+
+def compensate_file(model_path, targets_csv, output_csv, *, frame: str = "flange",
+                    euler: str = "XYZ", q_start=None, **kwargs) -> list[CompensationResult]:
+    """Read the model and targets, compensate (keyword arguments go to :func:`compensate`) and
+    write the output CSV atomically. Any refused target raises :class:`InputError` naming its
+    line and target, and nothing is written. ``q_start`` is in rad."""
+    cal = load_model(model_path)
+    tg = read_targets(targets_csv, euler=euler, num_joints=cal.model.table.num_joints)
+    res = compensate(cal, tg.X, q_start, frame=frame, q_current=tg.q_current, labels=tg.labels,
+                     **kwargs)
+    bad = [(line, r) for line, r in zip(tg.lines, res) if r.refused]
+    if bad:
+        raise InputError("; ".join(f"{targets_csv}: line {line} (target {r.label}): refused: "
+                                   + ", ".join(r.reasons) for line, r in bad)
+                         + f" — nothing written to {output_csv}")
+    js = range(1, cal.model.table.num_joints + 1)
+    head = (["target"] + [f"{p}j{i}_deg" for p in ("", "nominal_", "correction_") for i in js]
+            + ["pred_pos_std_mm", "pred_rot_std_deg", "pos_error_mm", "rot_error_deg"])
+    lines = [f"# compensated joints for {targets_csv} ({frame} targets) with model {model_path}",
+             ",".join(head)]
+    for r in res:
+        vals = [*np.degrees(np.concatenate([r.q, r.q_nominal, r.correction])),
+                r.pred_position_std * 1e3, math.degrees(r.pred_angle_std),
+                r.position_error * 1e3, math.degrees(r.angle_error)]
+        lines.append(",".join([r.label] + [f"{v:.12g}" for v in vals]))
+    write_text_atomic(output_csv, "\n".join(lines) + "\n")
+    return res

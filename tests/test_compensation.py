@@ -1,0 +1,245 @@
+"""Compensation: the calibrated robot reaches flange/marker targets; refusals; target/output files."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from pydrake.multibody.plant import MultibodyPlant
+
+from drake_calib.errors import InputError
+from drake_calib.io.model_file import CalibratedModel, load_model
+from drake_calib.model.dh import forward_kinematics, load_dh
+from drake_calib.model.kinematic_model import KinematicModel
+from drake_calib.model.plant import add_robot, set_kinematic_errors
+from drake_calib.model.poses import matrix_to_euler, pose_from_xyz_euler, pose_residual
+from drake_calib.paths import robot_file
+from drake_calib.tasks.compensation import (calibrated_flange_pose, compensate, compensate_file,
+                                            flange_to_marker_target, read_targets)
+from drake_calib.tasks.ik import ur_analytic_ik
+
+TABLE = load_dh(robot_file("ur10"))
+X_MB = pose_from_xyz_euler([2.0, 2.0, 0.1], [0.02, -0.03, 1.2])
+X_ER = pose_from_xyz_euler([0.0, -0.0985, 0.1035], [-np.pi / 2, 0.0, 0.0])
+MODEL = KinematicModel(TABLE, X_MB, X_ER)
+P = MODEL.num_parameters
+
+
+def _cal(scale=1e-3, seed=3):
+    e = np.random.default_rng(seed).normal(0.0, scale, P)
+    return CalibratedModel(MODEL, e, np.eye(P) * 1e-10, np.array(["identified"] * P))
+
+
+CAL = _cal()
+
+
+def _well_conditioned(n, seed=0):
+    """Configurations away from the elbow, wrist and shoulder singularities."""
+    rng, out = np.random.default_rng(seed), []
+    while len(out) < n:
+        q = rng.uniform(-np.pi, np.pi, 6)
+        wrist = forward_kinematics(TABLE, q)[:3, 3]
+        if abs(math.sin(q[2])) > 0.4 and abs(math.sin(q[4])) > 0.4 and np.hypot(*wrist[:2]) > 0.4:
+            out.append(q)
+    return np.array(out)
+
+
+Q = _well_conditioned(8)
+TARGETS = np.array([forward_kinematics(TABLE, q) for q in Q])
+
+
+def _errors(X, Y):
+    r = pose_residual(X, Y)
+    return np.linalg.norm(r[:, :3], axis=1).max(), np.linalg.norm(r[:, 3:], axis=1).max()
+
+
+def test_calibrated_robot_reaches_flange_targets():
+    res = compensate(CAL, TARGETS, Q[0], max_correction_deg=5.0)
+    assert not any(r.refused for r in res), [r.reasons for r in res]
+    q = np.array([r.q for r in res])
+    pos, ang = _errors(calibrated_flange_pose(CAL, q), TARGETS)
+    assert pos < 1e-9 and ang < 1e-9
+    assert max(r.position_error for r in res) < 1e-9
+    # the nominal joints are nominal IK solutions, and they differ from the compensated ones
+    q_nom = np.array([r.q_nominal for r in res])
+    assert _errors(np.array([forward_kinematics(TABLE, qk) for qk in q_nom]), TARGETS)[0] < 1e-9
+    corr = np.array([r.correction for r in res])
+    assert np.all(np.abs(corr).max(axis=1) > 1e-4)
+    assert _errors(calibrated_flange_pose(CAL, q_nom), TARGETS)[0] > 1e-4   # nominal misses
+    # least motion: each target's nominal branch starts at its generating configuration
+    assert np.allclose(q_nom[0], Q[0], atol=1e-7)
+    assert all(np.isfinite(r.pred_position_std) and r.pred_position_std > 0 for r in res)
+
+
+def test_flange_pose_agrees_with_drake_plant_and_marker_route():
+    """inv(X_MB·ΔT_B)·X_MR·inv(X_ER·ΔT_R) equals the flange in base_link of a Drake plant whose
+    Context holds the errors (base weld = ΔT_B), and the marker route gives the same joints."""
+    plant = MultibodyPlant(0.0)
+    h = add_robot(plant, TABLE, X_ER=X_ER)
+    plant.Finalize()
+    ctx = plant.CreateDefaultContext()
+    set_kinematic_errors(plant, ctx, h, MODEL, CAL.e)
+    base = plant.GetBodyByName("base_link", h.model_instance).body_frame()
+    mine = calibrated_flange_pose(CAL, Q)
+    for qk, X in zip(Q, mine):
+        plant.SetPositions(ctx, qk)
+        X_drake = plant.CalcRelativeTransform(ctx, base, h.flange_frame).GetAsMatrix4()
+        assert np.abs(X_drake - X).max() < 1e-12
+    X_MR = flange_to_marker_target(CAL, mine)
+    assert np.abs(X_MR - MODEL.poses(Q, CAL.e)).max() < 1e-12
+    a = compensate(CAL, TARGETS, Q[0], max_correction_deg=5.0)
+    b = compensate(CAL, flange_to_marker_target(CAL, TARGETS), Q[0], frame="marker",
+                   max_correction_deg=5.0)
+    assert not any(r.refused for r in a + b)
+    assert np.abs(np.array([r.q for r in a]) - np.array([r.q for r in b])).max() < 1e-8
+    assert _errors(MODEL.poses(np.array([r.q for r in b]), CAL.e),
+                   flange_to_marker_target(CAL, TARGETS))[0] < 1e-9
+
+
+def test_refusals_each_say_why():
+    X, q0 = TARGETS[:1], Q[0]
+    ok = compensate(CAL, X, q0, max_correction_deg=5.0)[0]
+    assert not ok.refused
+    r = compensate(CAL, X, q0, max_correction_deg=1e-4)[0]
+    assert r.refused and "correction" in r.reasons[0] and "exceeds" in r.reasons[0]
+    far = X.copy()
+    far[0, :3, 3] = [3.0, 0.0, 0.5]
+    r = compensate(CAL, far, q0)[0]
+    assert r.refused and r.reasons[0].startswith("unreachable") and r.q is None
+    assert r.time_s < 0.1   # far out of reach: refused without iterating
+    # tight limits around the nominal branch: the compensated joints leave them
+    lo, hi = ok.q_nominal - 1e-7, ok.q_nominal + 1e-7
+    r = compensate(CAL, X, q0, max_correction_deg=5.0, lower=lo, upper=hi)[0]
+    assert r.refused and r.reasons[0].startswith("joint limits") and "leaves" in r.reasons[0]
+    r = compensate(CAL, X, q0, lower=ok.q_nominal + 0.5, upper=ok.q_nominal + 0.6)[0]
+    assert r.refused and "none of the" in r.reasons[0]
+    r = compensate(CAL, X, q0, max_correction_deg=5.0, max_position_std_mm=1e-6)[0]
+    assert r.refused and "predicted position std" in r.reasons[0]
+    assert not compensate(CAL, X, q0, max_correction_deg=5.0, max_position_std_mm=1.0)[0].refused
+
+
+@pytest.fixture(scope="module")
+def model_file(tmp_path_factory):
+    """A model file written by the real pipeline: the study's simulated poses, calibrated."""
+    from drake_calib.io.measurements import read_measurements
+    from drake_calib.io.model_file import save_model
+    from drake_calib.io.setup import load_setup
+    from drake_calib.paths import data_dir, setups_dir
+    from drake_calib.pipeline import calibrate
+
+    setup = load_setup(setups_dir() / "paper-simulation.yaml")
+    meas = read_measurements(data_dir() / "paper_simulation_calibration.csv")
+    path = tmp_path_factory.mktemp("model") / "model.yaml"
+    save_model(path, calibrate(setup, meas))
+    return path
+
+
+def _targets_csv(X, labels, q=None, length="mm", angle="deg"):
+    ls, ang = (1e3 if length == "mm" else 1.0), (math.degrees(1) if angle == "deg" else 1.0)
+    head = (f"target,x_{length},y_{length},z_{length},rx_{angle},ry_{angle},rz_{angle}"
+            + "".join(f",j{i}_deg" for i in range(1, 7) if q is not None))
+    lines = ["# test targets", head]
+    for k, (lab, Xk) in enumerate(zip(labels, X)):
+        vals = list(Xk[:3, 3] * ls) + list(matrix_to_euler(Xk[:3, :3]) * ang)
+        j = "" if q is None else ("," * 6 if q[k] is None else
+                                  "," + ",".join(f"{v:.15g}" for v in np.degrees(q[k])))
+        lines.append(lab + "," + ",".join(f"{v:.15g}" for v in vals) + j)
+    return "\n".join(lines) + "\n"
+
+
+def test_compensate_file_round_trip_and_refusal_writes_nothing(tmp_path, model_file):
+    cal = load_model(model_file)
+    table = cal.model.table
+    targets = np.array([forward_kinematics(table, q) for q in Q])
+    labels = [f"H{k + 1}" for k in range(len(targets))]
+    tg = tmp_path / "targets.csv"
+    tg.write_text(_targets_csv(targets, labels))
+    out = tmp_path / "joints.csv"
+    res = compensate_file(model_file, tg, out, q_start=Q[0], max_correction_deg=5.0)
+    rows = [ln.split(",") for ln in out.read_text().splitlines() if not ln.startswith("#")]
+    head = rows[0]
+    assert head[:2] == ["target", "j1_deg"] and "correction_j6_deg" in head
+    assert "pred_pos_std_mm" in head and len(rows) == len(targets) + 1
+    assert [r[0] for r in rows[1:]] == labels
+    q_file = np.radians(np.array([[float(v) for v in r[1:7]] for r in rows[1:]]))
+    assert np.abs(q_file - np.array([r.q for r in res])).max() < 1e-11
+    assert _errors(calibrated_flange_pose(cal, q_file), targets)[0] < 1e-9
+    corr = np.array([[float(v) for v in r[13:19]] for r in rows[1:]])
+    assert np.abs(np.radians(corr) - (q_file - np.array([r.q_nominal for r in res]))).max() < 1e-11
+    std = np.array([float(r[head.index("pred_pos_std_mm")]) for r in rows[1:]])
+    assert np.all((std > 0) & (std < 1.0))          # mm: a calibrated model is sub-mm
+    # a refused row: InputError naming file, line and target; the old output stays untouched
+    X_bad = targets.copy()
+    X_bad[2, :3, 3] = [3.0, 0.0, 0.5]
+    tg.write_text(_targets_csv(X_bad, labels))
+    out.write_text("old\n")
+    new = tmp_path / "new.csv"
+    for dest in (out, new):
+        with pytest.raises(InputError, match=r"targets\.csv: line 5 \(target H3\): refused: "
+                                             r"unreachable"):
+            compensate_file(model_file, tg, dest, q_start=Q[0], max_correction_deg=5.0)
+    assert out.read_text() == "old\n" and not new.exists()
+    assert not list(tmp_path.glob(".*tmp"))
+    tg.write_text(_targets_csv(targets, labels))
+    with pytest.raises(InputError, match="line 3 \\(target H1\\): refused: correction"):
+        compensate_file(model_file, tg, new, q_start=Q[0], max_correction_deg=1e-4)
+    assert not new.exists()
+
+
+def test_target_units_euler_and_current_configuration(tmp_path):
+    labels = ["a", "b"]
+    f1, f2 = tmp_path / "mm.csv", tmp_path / "m.csv"
+    f1.write_text(_targets_csv(TARGETS[:2], labels))
+    f2.write_text(_targets_csv(TARGETS[:2], labels, length="m", angle="rad"))
+    t1, t2 = read_targets(f1), read_targets(f2)
+    assert t1.labels == labels and t1.lines == [3, 4]
+    assert np.abs(t1.X - TARGETS[:2]).max() < 1e-12 and np.abs(t2.X - TARGETS[:2]).max() < 1e-12
+    # extrinsic sequence: the same numbers mean a different rotation
+    assert np.abs(read_targets(f1, euler="xyz").X - TARGETS[:2]).max() > 1e-3
+    # per-row joint columns pick the branch nearest to them; an empty row uses the previous one
+    branches = ur_analytic_ik(TABLE, TARGETS[0])
+    other = branches[np.argmax(np.abs(branches - branches[0]).max(axis=1))]
+    f3 = tmp_path / "q.csv"
+    f3.write_text(_targets_csv(TARGETS[:2], labels, q=[other, None]))
+    t3 = read_targets(f3)
+    assert t3.q_current[1] is None and np.allclose(t3.q_current[0], other)
+    res = compensate(CAL, t3.X, None, q_current=t3.q_current, max_correction_deg=5.0)
+    assert np.abs(res[0].q_nominal - other).max() < 1e-9
+
+
+@pytest.mark.parametrize("text, where", [
+    ("target,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg,w_mm\n", "line 1, column 'w_mm': unknown"),
+    ("target,x_in,y_mm,z_mm,rx_deg,ry_deg,rz_deg\n", "line 1, column 'x_in': unknown"),
+    ("target,x_mm,y_mm,rx_deg,ry_deg,rz_deg\n", "line 1, column 'z': missing"),
+    ("target,x_mm,y_m,z_mm,rx_deg,ry_deg,rz_deg\n", "line 1, column 'y_m'"),
+    ("#c\ntarget,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg\nA,1,2,3,0,0,0\nB,1,zz,3,0,0,0\n",
+     "line 4, column 'y_mm' (target B): not a finite number: 'zz'"),
+    ("target,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg\nA,1,2,3,0,,0\n",
+     "line 2, column 'ry_deg' (target A): missing value"),
+    ("target,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg\nA,1,2,3,0,0,nan\n", "column 'rz_deg'"),
+    ("target,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg\nA,1,2,3,0,0,0\nA,1,2,3,0,0,0\n",
+     "line 3, column 'target': duplicate target (also line 2)"),
+    ("target,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg\nA,1,2,3,0,0\n", "line 2: 6 fields"),
+    ("target,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg," + ",".join(f"j{i}_deg" for i in range(1, 7))
+     + "\nA,1,2,3,0,0,0,1,2,,4,5,6\n", "line 2, column 'j3_deg' (target A): joint columns"),
+    ("target,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg,j1_deg\nA,1,2,3,0,0,0,1\n", "line 1, column 'j2'"),
+    ("# only a comment\n", "no header"),
+    ("target,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg\n", "no target rows"),
+])
+def test_bad_target_files_name_file_row_column(tmp_path, text, where):
+    f = tmp_path / "t.csv"
+    f.write_text(text)
+    with pytest.raises(InputError) as info:
+        read_targets(f)
+    assert str(f) in str(info.value) and where in str(info.value), str(info.value)
+
+
+def test_missing_files_and_bad_frame(tmp_path):
+    with pytest.raises(InputError, match="cannot read targets file"):
+        read_targets(tmp_path / "none.csv")
+    with pytest.raises(InputError, match="cannot read model file"):
+        compensate_file(tmp_path / "none.yaml", tmp_path / "t.csv", tmp_path / "o.csv")
+    with pytest.raises(InputError, match="frame"):
+        compensate(CAL, TARGETS[:1], frame="tool")
+    with pytest.raises(InputError, match="q_start"):
+        compensate(CAL, TARGETS[:1], np.zeros(5))
