@@ -11,7 +11,7 @@ import dataclasses
 
 import numpy as np
 
-from drake_calib.candidates import compare_candidates
+from drake_calib.candidates import apply_candidate, compare_candidates
 from drake_calib.estimation.crossval import cross_validate
 from drake_calib.evaluation import format_stats_table
 from drake_calib.io.measurements import read_measurements
@@ -109,20 +109,22 @@ def run(*, scenario: Scenario, progress=None) -> dict:
                                  progress=say)
         result["candidates"] = cmp
         lines += [f"### Candidate models ({cmp['scheme']} on the calibration poses)", "```",
-                  f"{'model':24s}{'params':>7s}{'cal. RMS mm':>12s}{'CV pos mean mm':>16s}{'± se':>8s}"
-                  f"{'CV angle deg':>14s}{'gain vs geometric':>20s}"]
+                  f"{'model':24s}{'params':>7s}{'rank':>6s}{'cond':>7s}{'cal. RMS mm':>12s}"
+                  f"{'CV pos mean mm':>16s}{'± se':>8s}{'CV angle deg':>14s}{'gain vs geometric':>20s}"]
         for c in cmp["candidates"]:
-            s2 = copy.deepcopy(setup)
-            from drake_calib.candidates import apply_candidate
-            apply_candidate(s2, c["name"])
+            s2 = apply_candidate(copy.deepcopy(setup), c["name"])
             cc = calibrate(s2, meas)
             g = c.get("gain_vs_geometric")
-            lines.append(f"{c['name']:24s}{c['parameters']:7d}{cc.result.rms_position_mm:12.3f}"
+            idf = cc.result.identifiability
+            lines.append(f"{c['name']:24s}{c['parameters']:7d}{idf.rank:6d}{idf.condition_number:7.0f}"
+                         f"{cc.result.rms_position_mm:12.3f}"
                          f"{c['position_mm']['mean']:16.3f}{c['position_mm']['se']:8.3f}"
                          f"{c['angle_deg']['mean']:14.3f}"
                          + (f"{g['gain_mm']:+10.3f} ± {g['se_mm']:.3f}" if g else f"{'—':>20s}"))
         lines += ["```", f"Chosen (simplest with a paired gain > 2 s.e.): **{cmp['chosen']}** — "
-                  f"{cmp['reason']}.", ""]
+                  f"{cmp['reason']}.", "rank/cond: identified directions and condition number of "
+                  "the column-normalised Jacobian (Hayati β adds two directions for the parallel "
+                  "joints 2-3-4).", ""]
     lines += ["## What the data cannot reproduce", "",
               "- Table 14's position triple (2.20 3.24 3.24 mm): no base initialisation gives it "
               "(see above); the angles are reproduced with the single-pose base.",
