@@ -18,7 +18,8 @@ from drake_calib.estimation.solvers import identify
 from drake_calib.io.measurements import Measurements
 from drake_calib.io.setup import Setup, base_from_measurements, pose_matrix
 from drake_calib.model.dh import DHTable, load_dh
-from drake_calib.model.kinematic_model import KinematicModel, frame_error
+from drake_calib.model.kinematic_model import KinematicModel
+from drake_calib.model.transforms import frame_error_transform
 from drake_calib.model.poses import invert
 
 
@@ -80,7 +81,7 @@ def base_pose(setup: Setup, model: KinematicModel, meas: Measurements,
     free[m.parameters.group_indices("base")] = True
     p = CalibrationProblem(m, meas.q, meas.X_MR, free=free)
     res = identify(p)
-    X_fit = X_MB @ frame_error(res.e[m.parameters.group_indices("base")])
+    X_fit = X_MB @ frame_error_transform(res.e[m.parameters.group_indices("base")])
     return X_fit, f"fitted over all {len(meas)} poses (nominal kinematics)"
 
 

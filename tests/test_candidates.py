@@ -12,7 +12,7 @@ from drake_calib.estimation.problem import CalibrationProblem
 from drake_calib.estimation.solvers import identify
 from drake_calib.io.measurements import Measurements
 from drake_calib.model.synthetic import NoiseModel, random_configurations, simulate
-from drake_calib.reproduction.compliance_check import Scenario, build_models
+from drake_calib.reproduction.compliance_check import build_models
 
 
 @pytest.fixture(scope="module")

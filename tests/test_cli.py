@@ -2,7 +2,6 @@
 one-line error, a non-zero exit, unchanged inputs and no partial output."""
 import hashlib
 import json
-import shutil
 
 import numpy as np
 import pytest

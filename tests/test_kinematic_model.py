@@ -7,7 +7,7 @@ from pydrake.symbolic import Expression, Variable
 
 from drake_calib.model.dh import forward_kinematics, load_dh
 from drake_calib.model.kinematic_model import KinematicModel
-from drake_calib.model.poses import make_pose, pose_from_xyz_euler
+from drake_calib.model.poses import pose_from_xyz_euler
 from drake_calib.paths import robot_file
 
 ROBOTS = ["ur10", "ur5", "ur10e"]

@@ -8,7 +8,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from drake_calib.errors import InputError
 from drake_calib.io.export import calibrated_urdf_text, export_frames, export_ur_yaml, ur_kinematics
 from drake_calib.io.model_file import load_model, save_model
-from drake_calib.model.transforms import rot, trans
+from drake_calib.model.transforms import rot
 from drake_calib.pipeline import calibrate
 
 
@@ -70,7 +70,6 @@ def test_ur_yaml_chain_reproduces_flange(saved, tmp_path):
     kin = ur_kinematics(loaded)["kinematics"]
     from pydrake.math import RollPitchYaw, RigidTransform
     P = loaded.model.parameters
-    e_b = loaded.e[P.group_indices("base")]
     from drake_calib.model.transforms import frame_error_transform
     e_r = loaded.e[P.group_indices("marker")]
     for q in meas.q[:5]:

@@ -74,7 +74,6 @@ def format_combination(combo: dict) -> str:
 def observability_indices(s: np.ndarray, m: int) -> dict:
     """O1–O5 (Sun & Hollerbach) from the singular values s of an m-row Jacobian."""
     s = np.asarray(s, float)
-    n = len(s)
     return {"O1": float(np.exp(np.mean(np.log(s))) / np.sqrt(m)), "O2": float(s[-1] / s[0]),
             "O3": float(s[-1]), "O4": float(s[-1] ** 2 / s[0]), "O5": float(1.0 / np.sum(1.0 / s))}
 

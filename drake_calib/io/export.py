@@ -14,9 +14,6 @@
 """
 from __future__ import annotations
 
-import os
-import tempfile
-from pathlib import Path
 
 import numpy as np
 from pydrake.math import RollPitchYaw, RotationMatrix
@@ -26,6 +23,7 @@ from drake_calib.io.model_file import CalibratedModel, write_yaml_atomic
 from drake_calib.model.poses import matrix_to_quat
 from drake_calib.model.transforms import dh_origins, frame_error_transform
 from drake_calib.model.urdf import dh_to_urdf
+from drake_calib.files import write_text_atomic
 
 UR_JOINT_NAMES = ("shoulder", "upper_arm", "forearm", "wrist_1", "wrist_2", "wrist_3")
 
@@ -49,19 +47,6 @@ def calibrated_origins(cal: CalibratedModel) -> dict:
             "marker": cal.model.X_ER @ frame_error_transform(e_r)}
 
 
-def _write_text_atomic(path, text: str) -> None:
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent if str(path.parent) else ".", prefix=f".{path.name}.")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def calibrated_urdf_text(cal: CalibratedModel) -> str:
     o = calibrated_origins(cal)
     return dh_to_urdf(cal.model.table, joint_origins=o["joints"], base_origin=o["base"],
@@ -69,7 +54,7 @@ def calibrated_urdf_text(cal: CalibratedModel) -> str:
 
 
 def export_urdf(cal: CalibratedModel, path) -> None:
-    _write_text_atomic(path, calibrated_urdf_text(cal))
+    write_text_atomic(path, calibrated_urdf_text(cal))
 
 
 def _xyz_rpy(X: np.ndarray) -> dict:

@@ -26,13 +26,12 @@ from __future__ import annotations
 import csv
 import dataclasses
 import math
-import os
 import re
-import tempfile
 
 import numpy as np
 
 from drake_calib.errors import InputError
+from drake_calib.files import write_text_atomic
 from drake_calib.model.dh import DHTable
 from drake_calib.model.poses import (check_rotation, check_sequence, euler_to_matrix, make_pose,
                                      matrix_to_euler, matrix_to_quat, quat_to_matrix)
@@ -287,14 +286,4 @@ def write_measurements(path, meas: Measurements, *, euler: str | None = "XYZ", c
     for k in range(N):
         vals = list(q[k] * a) + list(X[k, :3, 3] * l) + list(rot[k])
         lines.append(",".join([str(int(ids[k]))] + [f"{v:.15g}" for v in vals]))
-    target = os.path.abspath(os.fspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(target)}.", suffix=".tmp",
-                               dir=os.path.dirname(target))
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
-            f.write("\n".join(lines) + "\n")
-        os.replace(tmp, target)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    write_text_atomic(path, "\n".join(lines) + "\n")

@@ -17,7 +17,6 @@ import dataclasses
 import datetime
 import os
 import platform
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +25,7 @@ import yaml
 from drake_calib.errors import InputError
 from drake_calib.model.dh import dh_from_dict
 from drake_calib.model.kinematic_model import KinematicModel
+from drake_calib.files import write_text_atomic
 
 FORMAT = "drake-calib model 1"
 _TABLE_FIELDS = ("alpha", "a", "d", "theta", "lower", "upper", "mass")
@@ -112,17 +112,7 @@ def model_to_dict(cal, setup_text: str = "", measurements: str = "") -> dict:
 
 def write_yaml_atomic(path: str | os.PathLike, data: dict) -> None:
     """Write YAML whole or not at all (temp file in the same folder, then rename)."""
-    path = Path(path)
-    text = yaml.safe_dump(data, sort_keys=False, allow_unicode=True, width=100)
-    fd, tmp = tempfile.mkstemp(dir=path.parent if str(path.parent) else ".", prefix=f".{path.name}.")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    write_text_atomic(path, yaml.safe_dump(data, sort_keys=False, allow_unicode=True, width=100))
 
 
 def save_model(path, cal, setup_text: str = "", measurements: str = "") -> dict:

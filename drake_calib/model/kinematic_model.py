@@ -28,7 +28,6 @@ from typing import Callable, Sequence
 import numpy as np
 
 from drake_calib.model.dh import DHTable
-from drake_calib.model.transforms import frame_error_transform as frame_error  # noqa: F401 (re-export)
 from drake_calib.model.parameters import Parameter, ParameterSet, frame_parameters
 from drake_calib.model.poses import (euler_errors, euler_rate_matrix, inv_left_jacobian_so3,
                                      matrix_to_euler, pose_residual)

@@ -23,7 +23,6 @@ from __future__ import annotations
 import html
 import math
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -33,6 +32,7 @@ from drake_calib.model.dh import DHTable, load_dh
 from drake_calib.model.transforms import dh_origins
 from drake_calib.model.poses import check_rotation
 from drake_calib.paths import models_dir
+from drake_calib.files import write_text_atomic
 
 SHIPPED_ROBOTS = ("ur10", "ur5", "ur10e")
 # UR10 limits (N·m, rad/s); other robots scale the effort by their total mass (see _limits).
@@ -174,18 +174,7 @@ def dh_to_urdf(table: DHTable, *, joint_origins=None, base_origin=None, flange_o
 
 def write_urdf(table: DHTable, path: str | os.PathLike, **overrides) -> Path:
     """Write :func:`dh_to_urdf` of ``table`` to ``path`` atomically (temp file + ``os.replace``)."""
-    path = Path(path)
-    text = dh_to_urdf(table, **overrides)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    return write_text_atomic(path, dh_to_urdf(table, **overrides))
 
 
 def shipped_urdf_text(name: str) -> str:

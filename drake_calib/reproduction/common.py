@@ -3,8 +3,6 @@ Cramér–Rao Monte Carlo, and writing the outputs (summary, JSON, model file, r
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +12,7 @@ from drake_calib.estimation.problem import CalibrationProblem
 from drake_calib.estimation.result import predicted_pose_std
 from drake_calib.estimation.solvers import identify
 from drake_calib.model.synthetic import NoiseModel, simulate
+from drake_calib.files import write_text_atomic
 
 
 def parameter_table(model, group: str, columns: dict) -> str:
@@ -85,26 +84,14 @@ def crlb_monte_carlo(model, q, e_true, noise: NoiseModel, trials: int, *, seed: 
     return out
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def save_outputs(out_dir, lines, result: dict, cal, meas, *, published=None, progress=None) -> None:
     """summary.md, results.json, model.yaml and the calibration report under ``out_dir``."""
     from drake_calib.io.model_file import load_model, save_model
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    _write_atomic(out / "summary.md", "\n".join(lines) + "\n")
-    _write_atomic(out / "results.json", json.dumps(result, indent=1) + "\n")
+    write_text_atomic(out / "summary.md", "\n".join(lines) + "\n")
+    write_text_atomic(out / "results.json", json.dumps(result, indent=1) + "\n")
     text = Path(cal.setup.source).read_text() if cal.setup.source else ""
     save_model(out / "model.yaml", cal, text, meas.source)
     try:

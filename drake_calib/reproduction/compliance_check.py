@@ -11,7 +11,6 @@ import dataclasses
 
 import numpy as np
 
-from drake_calib.candidates import CANDIDATES
 from drake_calib.estimation.crossval import cross_validate, paired_gain
 from drake_calib.estimation.problem import CalibrationProblem
 from drake_calib.estimation.solvers import identify

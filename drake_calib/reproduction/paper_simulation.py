@@ -13,7 +13,6 @@ from typing import Optional
 
 import numpy as np
 
-from drake_calib.estimation.problem import CalibrationProblem
 from drake_calib.estimation.solvers import identify
 from drake_calib.evaluation import format_stats_table
 from drake_calib.io.measurements import Measurements, read_measurements

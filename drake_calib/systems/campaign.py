@@ -18,8 +18,6 @@ before the plant's update at t_k), while tracker log entry k holds the sample ta
 sample taken at t_k is tracker entry k + 1.
 """
 import dataclasses
-import os
-import tempfile
 import time
 from typing import Optional
 
@@ -37,6 +35,7 @@ from drake_calib.estimation.solvers import identify
 from drake_calib.io.setup import PoseSpec, pose_matrix
 from drake_calib.io.measurements import Measurements, write_measurements
 from drake_calib.model.dh import load_dh
+from drake_calib.files import write_text_atomic
 from drake_calib.model.kinematic_model import KinematicModel
 from drake_calib.model.poses import error_stats, invert, make_pose
 from drake_calib.paths import robot_file
@@ -171,14 +170,6 @@ def _add_meshcat(builder, scene_graph, X_WM, say):
         return None, None, f"unavailable: {exc}"
 
 
-def _write_atomic(path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(suffix=".tmp", dir=os.path.dirname(os.path.abspath(path)))
-    with os.fdopen(fd, "w", encoding="utf-8") as f:
-        f.write(text)
-    os.chmod(tmp, 0o644)
-    os.replace(tmp, path)
-
-
 def _ranges(scenario: Scenario) -> dict:
     return {"lower": np.radians(scenario.joint_lower_deg),
             "upper": np.radians(scenario.joint_upper_deg),
@@ -230,7 +221,7 @@ def simulate_campaign(scenario: Scenario, progress=None) -> Campaign:
     if vis is not None:
         vis.StopRecording()
         vis.PublishRecording()
-        _write_atomic(scenario.meshcat_html, meshcat.StaticHtml())
+        write_text_atomic(scenario.meshcat_html, meshcat.StaticHtml())
         status = f"wrote {scenario.meshcat_html}"
     poses, valid, state, cmd = (lg.FindLog(context).data() for lg in logs)
     t = logs[2].FindLog(context).sample_times()

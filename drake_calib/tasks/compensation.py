@@ -29,9 +29,7 @@ import collections
 import csv
 import dataclasses
 import math
-import os
 import re
-import tempfile
 import time
 
 import numpy as np
@@ -40,9 +38,10 @@ from drake_calib.errors import InputError
 from drake_calib.estimation.result import predicted_pose_std
 from drake_calib.io.model_file import CalibratedModel, load_model
 from drake_calib.model.dh import forward_kinematics
-from drake_calib.model.kinematic_model import frame_error
+from drake_calib.model.transforms import frame_error_transform as frame_error
 from drake_calib.model.poses import check_sequence, euler_to_matrix, invert, make_pose, pose_residual
 from drake_calib.tasks.ik import rank_branches, refine_ik, ur_analytic_ik
+from drake_calib.files import write_text_atomic
 
 FRAMES = ("flange", "marker")
 NEAR_MISS = 0.02   # m: a target the nominal arm misses by more is unreachable
@@ -255,20 +254,6 @@ def read_targets(path, *, euler: str = "XYZ", num_joints: int = 6) -> Targets:
     if not labels:
         raise InputError(f"{path}: no target rows")
     return Targets(labels, np.array(poses), qs, list(where.values()))
-
-
-def write_text_atomic(path, text: str) -> None:
-    """Write ``text`` to ``path`` whole or not at all (temp file in the same folder + rename)."""
-    target = os.path.abspath(os.fspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(target)}.", suffix=".tmp",
-                               dir=os.path.dirname(target))
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
-            f.write(text)
-        os.replace(tmp, target)
-    except BaseException:
-        os.path.exists(tmp) and os.unlink(tmp)
-        raise
 
 
 def compensate_file(model_path, targets_csv, output_csv, *, frame: str = "flange",
