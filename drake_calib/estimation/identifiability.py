@@ -123,7 +123,10 @@ def analyze(J: np.ndarray, names: list[str], free=None, rank_tol: float = RANK_T
     norms = np.linalg.norm(Jf, axis=0)
     norms = np.where(norms > 0, norms, 1.0)
     Jn = Jf / norms
-    _, s, Vt = np.linalg.svd(Jn, full_matrices=False)
+    # one thin QR of the tall Jacobian; SVD and pivoting on the small R give the same singular
+    # values, right singular vectors and pivot order (Q is orthonormal)
+    Rn = np.linalg.qr(Jn, mode="r") if Jn.shape[0] > Jn.shape[1] else Jn
+    _, s, Vt = np.linalg.svd(Rn, full_matrices=False)
     rank = numerical_rank(s, rank_tol)
     null = Vt[rank:].T / norms[:, None]  # (k_free, n_null), display units
     if null.shape[1]:
@@ -155,7 +158,7 @@ def analyze(J: np.ndarray, names: list[str], free=None, rank_tol: float = RANK_T
                 group_sums.append(_combo(v, [free_names[i] for i in idx]))
 
     # maximal identifiable subset by column-pivoted QR
-    _, _, piv = scipy.linalg.qr(Jn, mode="economic", pivoting=True)
+    _, _, piv = scipy.linalg.qr(Rn, mode="economic", pivoting=True)
     chosen = np.sort(piv[:rank])
     identifiable = np.zeros(P, bool)
     identifiable[cols[chosen]] = True

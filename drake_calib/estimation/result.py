@@ -75,16 +75,21 @@ class IdentificationResult:
 
 
 def finish(method, status, message, problem, e, identified, iterations, cost0, ident, *,
-           pose_weights=None, time_s=0.0, split="subset") -> IdentificationResult:
-    """Compute the statistics of a finished solve (residuals, σ̂, covariance, outliers)."""
+           pose_weights=None, time_s=0.0, split="subset", evaluated=None) -> IdentificationResult:
+    """Compute the statistics of a finished solve (residuals, σ̂, covariance, outliers);
+    ``evaluated`` = (r_w, J_w) at ``e`` with these weights, if the solver already has them."""
     N = problem.num_poses
     pw = np.ones(N) if pose_weights is None else pose_weights
     if not np.all(np.isfinite(e)):
         status, message = "non_finite", "the solver produced non-finite parameters"
         e = np.where(np.isfinite(e), e, 0.0)
-    rw, Jw = problem.weighted(e, row_weights=pw)
+    rw, Jw = evaluated if evaluated is not None else problem.weighted(e, row_weights=pw)
     cost = 0.5 * float(rw @ rw)
-    r = problem.residuals(e)
+    w = problem.row_scale() * np.sqrt(pw)[:, None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.where(w > 0, rw[: 6 * N].reshape(N, 6) / w, 0.0)
+    if np.any(w == 0):
+        r = problem.residuals(e)
     rank = ident.rank
     m = rw.size
     dof = m - rank
@@ -100,7 +105,6 @@ def finish(method, status, message, problem, e, identified, iterations, cost0, i
             C = sigma2 * np.linalg.pinv(Js.T @ Js)
         s = problem.scales[idx]
         cov[np.ix_(idx, idx)] = C / np.outer(s, s)
-    w = problem.row_scale()[:, :] * np.sqrt(pw)[:, None]
     d2 = np.sum((r * w) ** 2, axis=1) / (sigma2 if np.isfinite(sigma2) and sigma2 > 0 else 1.0)
     limit = scipy.stats.chi2.ppf(1 - OUTLIER_PROBABILITY, 6)
     outliers = (d2 > limit) | (pw < 0.5)

@@ -66,10 +66,28 @@ def _structural_rank(problem, samples, seed):
     return numerical_rank(np.linalg.svd(Jf / np.where(norms > 0, norms, 1.0), compute_uv=False))
 
 
+_BLAS = None
+
+
+def _single_threaded_blas():
+    """BLAS limited to one thread: the matrices here are tall and thin (6N × ≤ 50), where
+    OpenBLAS threads cost more than they give (measured 3–10× slower on 2 busy cores)."""
+    global _BLAS
+    if _BLAS is None:
+        from threadpoolctl import ThreadpoolController
+        _BLAS = ThreadpoolController()
+    return _BLAS.limit(limits=1, user_api="blas")
+
+
 def identify(problem: CalibrationProblem, *, method: str = "lm", split: str = "subset",
              loss: str = "linear", loss_threshold: float | None = None, e0=None,
              max_iterations: int | None = None) -> IdentificationResult:
     """Identify the parameter errors; the result says how it went (see ``IdentificationResult``)."""
+    with _single_threaded_blas():
+        return _identify(problem, method, split, loss, loss_threshold, e0, max_iterations)
+
+
+def _identify(problem, method, split, loss, loss_threshold, e0, max_iterations):
     if method not in METHODS:
         raise InputError(f"unknown method {method!r}; choose one of {METHODS}")
     if split not in SPLITS:
@@ -103,9 +121,10 @@ def identify(problem: CalibrationProblem, *, method: str = "lm", split: str = "s
     cost0 = 0.5 * float(rw @ rw)
     e = e_start
     its_total = 0
+    memo = {"key": (e_start.tobytes(), weights.tobytes()), "value": (rw, Jw)}
     for _outer in range(1 if loss == "linear" else 12):
         e, its, st, msg = _solve(problem, method, e, estimated, split_used == "min-norm",
-                                 ident.rank, weights, max_iterations)
+                                 ident.rank, weights, max_iterations, memo)
         its_total += its
         if st != "converged":
             status, message = st, msg
@@ -121,8 +140,10 @@ def identify(problem: CalibrationProblem, *, method: str = "lm", split: str = "s
         rejected = int(np.sum(weights < 0.5))
         message = message or (f"{method}: converged" + (f"; {rejected} poses down-weighted by the "
                                                          f"{loss} loss" if rejected else ""))
+    last = memo["value"] if memo["key"] == (e.tobytes(), weights.tobytes()) else None
     return finish(method, status, message, problem, e, estimated, its_total, cost0, ident,
-                  pose_weights=weights, time_s=time.perf_counter() - t0, split=split_used)
+                  pose_weights=weights, time_s=time.perf_counter() - t0, split=split_used,
+                  evaluated=last)
 
 
 def _robust_weights(problem, e, loss, threshold):
@@ -141,8 +162,10 @@ def _robust_weights(problem, e, loss, threshold):
     return (u <= c).astype(float)
 
 
-def _solve(problem, method, e_start, estimated, min_norm, rank, weights, max_iterations):
-    """Run one solver on the estimated columns; returns (e, iterations, status, message)."""
+def _solve(problem, method, e_start, estimated, min_norm, rank, weights, max_iterations, memo):
+    """Run one solver on the estimated columns; returns (e, iterations, status, message).
+    ``memo`` holds the last full evaluation (key: e and weights), so neither the solver's first
+    evaluation nor the final statistics repeat one already made."""
     idx = np.flatnonzero(estimated)
     s = problem.scales[idx]
     z0 = e_start[idx] * s
@@ -153,11 +176,19 @@ def _solve(problem, method, e_start, estimated, min_norm, rank, weights, max_ite
         e[idx] = z / s
         return e
 
+    wkey = weights.tobytes()
+
     def fun(z, jac=True):
         e = expand(z)
         if not np.all(np.isfinite(e)):
             raise CalibrationError("non-finite parameters during the solve")
-        rw, Jw = problem.weighted(e, jacobian=jac, row_weights=weights)
+        key = (e.tobytes(), wkey)
+        if memo["key"] == key and (memo["value"][1] is not None or not jac):
+            rw, Jw = memo["value"]
+        else:
+            rw, Jw = problem.weighted(e, jacobian=jac, row_weights=weights)
+            if jac:
+                memo["key"], memo["value"] = key, (rw, Jw)
         return rw, (Jw[:, idx] if jac else None)
 
     if method in ("lm", "study"):

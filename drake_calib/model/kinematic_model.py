@@ -23,6 +23,7 @@ axis, applied to the predicted position in M).
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Callable, Sequence
 
 import numpy as np
@@ -226,13 +227,14 @@ class KinematicModel:
                 if op.kind == "F":
                     C = C @ op.matrix
                     continue
-                value = op.const + sum(e[k] for k, _ in op.params)
+                value = op.const
                 for k, _ in op.params:
+                    value += e[k]
                     ks.append(k)
                     axes.append(C[:3, op.axis].copy())
                     origins.append(C[:3, 3].copy())
                     rots.append(op.kind == "R")
-                C = C @ _elementary(op.kind, op.axis, value)
+                _right_multiply(C, op.kind, op.axis, value)
             out[id(seg)] = (C, ks, np.array(axes).T.reshape(3, -1), np.array(origins).T.reshape(3, -1),
                             np.array(rots, bool))
         self._const_cache = (key, out)
@@ -392,6 +394,21 @@ class KinematicModel:
             p = np.array([p[a] * (1.0 + e[k]) for a, k in enumerate(self._scale_index)])
             X = RT(X.rotation(), p)
         return X
+
+
+def _right_multiply(C: np.ndarray, kind: str, axis: int, value: float) -> None:
+    """C ← C · (elementary op), in place, for one 4×4."""
+    if kind == "T":
+        C[:3, 3] += C[:3, axis] * value
+        return
+    c, s = math.cos(value), math.sin(value)
+    i, j = _PAIRS[axis]
+    ci, cj = C[:3, i].copy(), C[:3, j]
+    C[:3, i] = c * ci + s * cj
+    C[:3, j] = c * cj - s * ci
+
+
+_PAIRS = [(1, 2), (2, 0), (0, 1)]
 
 
 def _elementary(kind: str, axis: int, value: float) -> np.ndarray:
