@@ -31,7 +31,9 @@ def test_round_trip_is_bit_for_bit(saved):
     info = yaml.safe_load(path.read_text())
     assert info["solver"]["status"] == "converged" and info["versions"]["drake"]
     statuses = {p["name"]: p["status"] for p in info["parameters"]}
-    assert statuses["base_x"] == "dependent" and statuses["a1"] == "identified"
+    # ties between identical columns go to the frames: base_x kept, a0 dependent
+    assert statuses["a0"] == "dependent" and statuses["base_x"] == "identified"
+    assert statuses["a1"] == "identified"
 
 
 def test_bad_model_file_is_refused(tmp_path):

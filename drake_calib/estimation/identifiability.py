@@ -108,13 +108,17 @@ def numerical_rank(s: np.ndarray, rank_tol: float = RANK_TOL) -> int:
     return int(np.sum(s > rank_tol * s[0])) if s.size and s[0] > 0 else 0
 
 
-def analyze(J: np.ndarray, names: list[str], free=None, rank_tol: float = RANK_TOL) -> Identifiability:
+def analyze(J: np.ndarray, names: list[str], free=None, rank_tol: float = RANK_TOL,
+            priority=None) -> Identifiability:
     """Identifiability of the columns ``free`` of a scaled Jacobian J (m, P).
 
     Rank, null space, subset choice and condition number are computed on the column-normalised
     Jacobian (every column scaled to unit norm), so they do not depend on the parameters' units;
     the combinations are then written in display units (mm, deg, …). The observability indices
-    use the noise-weighted Jacobian in display units, as is customary.
+    use the noise-weighted Jacobian in display units, as is customary. ``priority`` (P,) breaks
+    ties between columns that act identically (e.g. base_z and d1): the higher one is kept in
+    the identifiable subset; by default base > marker > the rest, so the frames absorb the
+    dependent DH terms and the DH table stays nominal there.
     """
     P = J.shape[1]
     free = np.ones(P, bool) if free is None else np.asarray(free, bool)
@@ -158,7 +162,10 @@ def analyze(J: np.ndarray, names: list[str], free=None, rank_tol: float = RANK_T
                 group_sums.append(_combo(v, [free_names[i] for i in idx]))
 
     # maximal identifiable subset by column-pivoted QR
-    _, _, piv = scipy.linalg.qr(Rn, mode="economic", pivoting=True)
+    if priority is None:
+        priority = [2 if n.startswith("base_") else 1 if n.startswith("marker_") else 0 for n in names]
+    tie = 1.0 + 1e-6 * np.asarray(priority, float)[cols]
+    _, _, piv = scipy.linalg.qr(Rn * tie, mode="economic", pivoting=True)
     chosen = np.sort(piv[:rank])
     identifiable = np.zeros(P, bool)
     identifiable[cols[chosen]] = True

@@ -127,7 +127,10 @@ def _identify(problem, method, split, loss, loss_threshold, e0, max_iterations):
                                  ident.rank, weights, max_iterations, memo)
         its_total += its
         if st != "converged":
-            status, message = st, msg
+            if status == "rank_deficient":   # the rank problem is the cause to report first
+                message += f"; and the solver stopped: {msg}"
+            else:
+                status, message = st, msg
             break
         if loss == "linear":
             break

@@ -173,13 +173,15 @@ def snopt_solve(fun, z0, lower, upper, max_iter):
     result = solver.Solve(prog, np.asarray(z0, float), options)
     zs = result.GetSolution(z)
     info = result.get_solver_details().info
-    # SNOPT info 1: optimality conditions satisfied; 3: requested accuracy could not be achieved
-    # (at the numerical floor of a least-squares cost, counted as converged only if the gradient
-    # is small); 32: major iteration limit.
+    # SNOPT info 1: optimality conditions satisfied; 3 / 41: requested accuracy not achieved or
+    # the point cannot be improved (the numerical floor of a least-squares cost): counted as
+    # converged only if a Gauss–Newton step from there is below 1e-6 (mm, deg); 32: iteration limit.
     r, J = fun(zs)
     g = float(np.max(np.abs(J.T @ r)))
-    if info == 1 or (info in (3, 41) and g < 1e-6 * max(1.0, float(r @ r))):
-        return zs, int(info), "converged", f"SNOPT info {info}, gradient {g:.2g}"
+    step = float(np.max(np.abs(np.linalg.lstsq(J, r, rcond=None)[0]), initial=0.0))
+    if info == 1 or (info in (3, 41) and step < 1e-6):
+        return zs, int(info), "converged", (f"SNOPT info {info}, gradient {g:.2g}, "
+                                            f"remaining Gauss-Newton step {step:.2g}")
     if info == 32:
         return zs, max_iter, "max_iterations", "SNOPT major iteration limit"
     return zs, 0, "solver_failed", f"SNOPT info {info} ({result.get_solution_result()}), gradient {g:.2g}"

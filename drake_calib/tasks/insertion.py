@@ -1,0 +1,299 @@
+"""Pin insertion on the 24-hole plate (SPEC §6): work cell, teaching, interpolation, misalignment.
+
+Work cell (SI; ``X_AB`` = pose of B in A). World W = the robot's *nominal* base frame; the actual
+robot is the nominal UR10 plus hidden errors ``e_true``. Plate 600 (x) × 800 (y) × 10 mm, frame P
+at the centre of its top face, z up; hole H_ij (row i = 1..4 along x, column j = 1..6 along y) at
+x = (i − 2.5)·p, y = (j − 3.5)·p, pitch p = 120 mm both ways (holes span 360 × 600 mm, margins
+120 / 100 mm); default P at (700, 0, 0) mm in W, row 1 nearest the robot. Hole frame H: entrance
+centre, z = axis, up. Tool: a Ø19.85 mm pin on flange z, tip 220 mm out, and the study's marker
+``X_ER`` = Rx(−90°), (0, −98.5, 103.5) mm. The pin is rigid and known in the marker frame R
+(``X_RT``, tip frame T, z_T out of the tool), so marker errors move it, as the study's formula
+assumes. "In the hole": tip on the axis ``DEPTH`` = 8 mm below the entrance, z_T = −z_H.
+
+Teaching by hand: the actual robot holds the pin exactly in H11, H41, H16; a model (nominal, or
+calibrated ``e_cal``) turns the recorded joints into t11, t41, t16 by FK, interpolates ``t_ij =
+t11 + (t16 − t11)(j − 1)/5 + (t41 − t11)(i − 1)/3`` at H11's taught orientation and solves IK
+with the same model; the actual robot at those joints gives the pin.
+
+Misalignment (:func:`misalignment`): a = marker pose with the pin exactly in the hole, b = reached,
+``d = R_ab t_tip + t_ab − t_tip``, ``δ = d − (d·n)n`` (n = hole axis in a). Geometric rule
+(:func:`fits`; rigid, no chamfer): the pin's cross-section (ellipse r/cos θ × r at tilt θ) must fit
+the hole at the tip and at the entrance plane (the axis offset is affine in depth, so then
+everywhere between): ``max(|δ_tip|, |δ_entrance|) ≤ c − r(1/cos θ − 1)``, c = 0.15 mm. At L = 8 mm
+this allows θ ≤ 1.07° ≈ atan(c/L) (tip centred) up to ≈ atan(2c/L) = 2.15° (tip, entrance at ∓c).
+"""
+import dataclasses
+import math
+import time
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from drake_calib.estimation.problem import CalibrationProblem
+from drake_calib.estimation.solvers import identify
+from drake_calib.model.dh import load_dh
+from drake_calib.model.kinematic_model import KinematicModel
+from drake_calib.model.poses import invert, log_so3, make_pose, pose_from_xyz_euler
+from drake_calib.model.synthetic import NoiseModel, random_configurations, simulate
+from drake_calib.paths import robot_file
+from drake_calib.tasks.ik import solve_ik
+
+ROWS, COLS = 4, 6
+PITCH = 0.120                               # m, both directions
+PLATE_SIZE = (0.600, 0.800, 0.010)          # m: x (4 rows), y (6 columns), thickness
+HOLE_DIAMETER = 20.15e-3
+PIN_DIAMETER = 19.85e-3
+CLEARANCE = (HOLE_DIAMETER - PIN_DIAMETER) / 2   # radial, 0.15 mm
+DEPTH = 0.008                               # taught / target depth of the pin tip
+PIN_TIP = 0.220                             # tip along flange z (m)
+X_ER = pose_from_xyz_euler([0.0, -0.0985, 0.1035], [-math.pi / 2, 0.0, 0.0])  # SPEC §5 marker
+HOME_DEG = (166.5, -57.0, 93.0, 54.0, 90.0, 76.5)   # elbow up, wrist above the plate centre
+TEACH_HOLES = ("H11", "H41", "H16")
+
+
+def hole_names() -> list[str]:
+    """``H11 … H46`` in row-major order."""
+    return [f"H{i}{j}" for i in range(1, ROWS + 1) for j in range(1, COLS + 1)]
+
+
+def parse_hole(name: str) -> tuple[int, int]:
+    """``"H34"`` → (3, 4); ValueError for anything that is not a hole of the plate."""
+    if isinstance(name, str) and name in hole_names():
+        return int(name[1]), int(name[2])
+    raise ValueError(f"{name!r} is not a hole: use H11 … H{ROWS}{COLS}")
+
+
+def plate_pose(xyz_mm=(700.0, 0.0, 0.0), rpy_deg=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """X_WP from mm and roll-pitch-yaw degrees (extrinsic x-y-z, Drake's RollPitchYaw)."""
+    return pose_from_xyz_euler(np.asarray(xyz_mm, float) * 1e-3, np.radians(rpy_deg), "xyz")
+
+
+def hole_frames(X_WP, pitch: float = PITCH) -> dict[str, np.ndarray]:
+    """``{name: X_WH}``: every hole's entrance frame (z = hole axis, up) in W."""
+    ij = {n: parse_hole(n) for n in hole_names()}
+    return {n: X_WP @ make_pose(np.eye(3), [(i - 2.5) * pitch, (j - 3.5) * pitch, 0.0])
+            for n, (i, j) in ij.items()}
+
+
+def interpolate_holes(t11, t41, t16) -> dict[str, np.ndarray]:
+    """The study's ``t_ij = t11 + (t16 − t11)(j − 1)/5 + (t41 − t11)(i − 1)/3`` for all holes."""
+    t11, t41, t16 = (np.asarray(t, float) for t in (t11, t41, t16))
+    return {n: t11 + (t16 - t11) * (parse_hole(n)[1] - 1) / (COLS - 1)
+            + (t41 - t11) * (parse_hole(n)[0] - 1) / (ROWS - 1) for n in hole_names()}
+
+
+def tool_in_marker(X_ER=X_ER, tip: float = PIN_TIP) -> np.ndarray:
+    """X_RT: the pin-tip frame T (z along the pin, out of the tool) in the marker frame R."""
+    return invert(X_ER) @ make_pose(np.eye(3), [0.0, 0.0, tip])
+
+
+def pin_in_hole(X_WH, depth: float = DEPTH) -> np.ndarray:
+    """X_WT of a pin exactly in the hole: tip on the axis, ``depth`` below the entrance."""
+    return np.asarray(X_WH, float) @ make_pose(np.diag([1.0, -1.0, -1.0]), [0.0, 0.0, -depth])
+
+
+def misalignment(R_ab, t_ab, t_tip, n) -> np.ndarray:
+    """The study's δ = d − (d·n)n, d = R_ab t_tip + t_ab − t_tip (all in frame a; n unit)."""
+    d = np.asarray(R_ab, float) @ np.asarray(t_tip, float) + np.asarray(t_ab, float) - t_tip
+    n = np.asarray(n, float) / np.linalg.norm(n)
+    return d - (d @ n) * n
+
+
+def fits(delta_tip, delta_entrance, tilt: float, clearance: float = CLEARANCE,
+         r_pin: float = PIN_DIAMETER / 2) -> bool:
+    """The geometric rule of the module docstring (offsets in m, tilt in rad)."""
+    allowed = clearance - r_pin * (1.0 / math.cos(tilt) - 1.0)
+    return bool(max(np.linalg.norm(delta_tip), np.linalg.norm(delta_entrance)) <= allowed)
+
+
+def pin_errors(X_WRa, X_WRb, X_RT, n_W) -> dict:
+    """How the reached marker pose b puts the pin into the hole that pose a fills exactly.
+
+    Returns SI values: ``delta`` (3, world, tip offset ⊥ axis), ``misalignment`` |δ|, ``tilt``
+    (rad, reached pin axis vs hole axis), ``depth_error`` (d·n: > 0 = tip short of the target),
+    ``delta_entrance`` (axis offset at the entrance plane, world) and ``fits``."""
+    X_ab, R_Wa, t_tip = invert(X_WRa) @ X_WRb, X_WRa[:3, :3], X_RT[:3, 3]
+    n_a = R_Wa.T @ np.asarray(n_W, float)
+    along = float((X_ab[:3, :3] @ t_tip + X_ab[:3, 3] - t_tip) @ n_a)   # d·n
+    delta = R_Wa @ misalignment(X_ab[:3, :3], X_ab[:3, 3], t_tip, n_a)
+    u = (X_WRb @ X_RT)[:3, 2]                                           # reached pin axis
+    cos_t = float(np.clip(-u @ n_W, -1.0, 1.0))
+    delta_e = delta - max(DEPTH - along, 0.0) / max(cos_t, 1e-9) * (u - (u @ n_W) * n_W)
+    tilt = math.acos(cos_t)
+    return {"delta": delta, "misalignment": float(np.linalg.norm(delta)), "tilt": tilt,
+            "depth_error": along, "delta_entrance": delta_e, "fits": fits(delta, delta_e, tilt)}
+
+
+def hidden_errors(model: KinematicModel, kind: str = "random-signs", seed: int = 0,
+                  base: float = 0.5, dh: float = 0.3, marker: float = 0.5) -> np.ndarray:
+    """Hidden errors of the study's size (mm / deg per parameter; SI out) on the 36 geometric
+    parameters: ``"study"`` all positive (SPEC §4), ``"random-signs"`` the same magnitudes with
+    random signs, ``"uniform"`` uniform within ±magnitude."""
+    P, rng = model.parameters, np.random.default_rng(seed)
+    mag = np.zeros(len(P))
+    for group, size in (("base", base), ("dh", dh), ("marker", marker)):
+        mag[P.group_indices(group)] = size
+    draw = {"study": lambda n: np.ones(n), "random-signs": lambda n: rng.choice([-1.0, 1.0], n),
+            "uniform": lambda n: rng.uniform(-1.0, 1.0, n)}
+    if kind not in draw:
+        raise ValueError(f"unknown hidden_errors {kind!r}: one of {', '.join(draw)}")
+    return P.from_display(mag * draw[kind](len(P)))
+
+
+def simulate_calibration(model: KinematicModel, e_true, *, poses: int = 30, seed: int = 0,
+                         noise: Optional[NoiseModel] = None, X_MB=None):
+    """Simulated campaign → ``(e_cal, result)``: ``poses`` random configurations, the tracker
+    (base at ``X_MB``, default SPEC §4) measures the actual marker with ``noise``, then
+    :func:`identify`. ``e_cal`` holds base-frame errors, valid for ``model`` whatever its X_MB."""
+    X_MB = pose_from_xyz_euler([2.0, 2.0, 0.0], [0.0, 0.0, 0.0]) if X_MB is None else X_MB
+    noise, cal = NoiseModel() if noise is None else noise, model.replace(X_MB=X_MB)
+    q = random_configurations(cal, poses, np.random.default_rng(seed))
+    X = simulate(cal, q, e_true, noise, seed=seed + 1)
+    result = identify(CalibrationProblem(cal, q, X, sigma_position=noise.position or 1e-4,
+                                         sigma_rotation=noise.angle or 1e-3))
+    return result.e, result
+
+
+def _ik(model, e, X_WR, q_current) -> np.ndarray:
+    q, info = solve_ik(model, e, X_WR, q_current)
+    if not info.converged:
+        raise RuntimeError(f"IK failed: {info.message} ({info.position_error:.3g} m)")
+    return q
+
+
+def teach(model: KinematicModel, e_true, frames: dict, X_RT, q_home, holes=TEACH_HOLES) -> dict:
+    """Joints of the actual robot (``e_true``) with the pin exactly in each hole, near q_home."""
+    return {h: _ik(model, e_true, pin_in_hole(frames[h]) @ invert(X_RT), q_home) for h in holes}
+
+
+def plan(model: KinematicModel, e_model, taught: dict, X_RT) -> tuple[dict, dict]:
+    """The robot's plan with its model (errors ``e_model``: zero = nominal, or calibrated):
+    taught tip positions by FK, every hole interpolated at H11's taught orientation, IK near the
+    H11 joints. Returns ``({hole: X_WR target}, {hole: q})``."""
+    X_WT = {h: model.poses(q, e_model)[0] @ X_RT for h, q in taught.items()}
+    tips = interpolate_holes(*(X_WT[h][:3, 3] for h in TEACH_HOLES))
+    targets = {h: make_pose(X_WT["H11"][:3, :3], t) @ invert(X_RT) for h, t in tips.items()}
+    return targets, {h: _ik(model, e_model, X, taught["H11"]) for h, X in targets.items()}
+
+
+def evaluate(model: KinematicModel, e_true, joints: dict, frames: dict, X_RT) -> dict:
+    """``{hole: pin_errors(...)}`` of the actual robot at the planned ``joints``."""
+    return {h: pin_errors(pin_in_hole(frames[h]) @ invert(X_RT), model.poses(q, e_true)[0], X_RT,
+                          frames[h][:3, 2]) for h, q in joints.items()}
+
+
+@dataclasses.dataclass
+class ContactConfig:
+    """One simulated insertion (see ``insertion_contact`` for the arm's gains): mm, s, N."""
+    approach_mm: float = 20.0      # start this far above the entrance
+    depth_mm: float = DEPTH * 1e3  # commanded depth of the tip below the entrance
+    speed_mm_s: float = 20.0       # peak speed of the min-jerk profile
+    max_force_N: float = 50.0      # "inserted" needs the peak axial force below this ...
+    depth_tolerance_mm: float = 1.0  # ... and the tip within this of its contact-free depth
+
+
+@dataclasses.dataclass
+class Scenario:
+    """The insertion study (YAML via ``pydrake.common.yaml.yaml_load_typed``; mm / deg)."""
+    robot: str = "ur10"
+    random_seed: int = 0
+    hidden_errors: str = "random-signs"   # study | random-signs | uniform
+    base_error: float = 0.5               # mm and deg
+    dh_error: float = 0.3
+    marker_error: float = 0.5
+    plate_xyz_mm: list[float] = dataclasses.field(default_factory=lambda: [700.0, 0.0, 0.0])
+    plate_rpy_deg: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, 0.0])
+    calibration_poses: int = 30
+    noise_position_mm: float = 0.1        # tracker noise, uniform ±
+    noise_angle_deg: float = 0.1
+    contact: bool = False                 # False: geometric rule only (fast)
+    contact_holes: list[str] = dataclasses.field(default_factory=hole_names)
+    contact_config: ContactConfig = dataclasses.field(default_factory=ContactConfig)
+    meshcat_html: Optional[str] = None    # directory: one nominal and one calibrated recording
+    figures_dir: Optional[str] = None
+
+
+def _entry(ev: dict) -> dict:
+    return {"misalignment_mm": ev["misalignment"] * 1e3, "tilt_deg": math.degrees(ev["tilt"]),
+            "depth_error_mm": ev["depth_error"] * 1e3, "fits_geometric": ev["fits"],
+            "inserted": ev["fits"], "peak_force_N": None}
+
+
+def _corrections(model, q_n, q_c) -> dict:
+    """Joint and pose corrections (compensated − nominal, the pose by the nominal model's FK)."""
+    X_n, X_c = model.poses(np.array([q_n, q_c]))
+    return {"joint_correction_deg": list(np.degrees(q_c - q_n)),
+            "pose_correction": {"xyz_mm": list((X_c[:3, 3] - X_n[:3, 3]) * 1e3),
+                                "rot_deg": list(np.degrees(log_so3(X_c[:3, :3] @ X_n[:3, :3].T)))}}
+
+
+def run(*, scenario: Scenario, progress=None) -> dict:
+    """Teach, calibrate, plan with both models, evaluate every hole (and simulate contact)."""
+    say, t_start, sc = progress or (lambda msg: None), time.perf_counter(), scenario
+    model = KinematicModel(load_dh(robot_file(sc.robot)), np.eye(4), X_ER)  # M = W
+    e_true = hidden_errors(model, sc.hidden_errors, sc.random_seed, sc.base_error, sc.dh_error,
+                           sc.marker_error)
+    X_WP = plate_pose(sc.plate_xyz_mm, sc.plate_rpy_deg)
+    frames, X_RT = hole_frames(X_WP), tool_in_marker(model.X_ER)
+    taught = teach(model, e_true, frames, X_RT, np.radians(HOME_DEG))
+    noise = NoiseModel(sc.noise_position_mm * 1e-3, math.radians(sc.noise_angle_deg))
+    e_cal, cal = simulate_calibration(model, e_true, poses=sc.calibration_poses,
+                                      seed=sc.random_seed + 1, noise=noise)
+    say(f"calibration {cal.status}: residual {cal.rms_position_mm:.3f} mm {cal.rms_angle_deg:.3f}°")
+    e_models = {"nominal": model.zero(), "calibrated": e_cal}
+    plans = {k: plan(model, e, taught, X_RT) for k, e in e_models.items()}
+    evals = {k: evaluate(model, e_true, p[1], frames, X_RT) for k, p in plans.items()}
+    holes = [{"hole": h, **{k: _entry(evals[k][h]) for k in plans},
+              **_corrections(model, plans["nominal"][1][h], plans["calibrated"][1][h])}
+             for h in hole_names()]
+    out = {"pitch_mm": PITCH * 1e3, "plate_size_mm": [v * 1e3 for v in PLATE_SIZE],
+           "plate_pose": {"xyz_mm": list(sc.plate_xyz_mm), "rpy_deg": list(sc.plate_rpy_deg)},
+           "clearance_mm": CLEARANCE * 1e3, "hidden_errors": sc.hidden_errors,
+           "calibration": {"status": cal.status, "poses": sc.calibration_poses,
+                           "rms_position_mm": cal.rms_position_mm,
+                           "rms_angle_deg": cal.rms_angle_deg},
+           "holes": holes, "real_time_factor": None}
+    if sc.contact:
+        from drake_calib.tasks.insertion_contact import run_contact
+        out.update(run_contact(model, e_true, e_models, X_WP, frames, plans, holes, sc, say))
+    out.update({f"failed_{k}": [e["hole"] for e in holes if not e[k]["inserted"]] for k in plans})
+    if sc.figures_dir:
+        out["figures"] = save_figures(out, sc.figures_dir)
+    out["wall_time_s"] = time.perf_counter() - t_start
+    return out
+
+
+def save_figures(result: dict, directory) -> list[str]:
+    """The study's Figs 16, 17, 19 as PNGs: joint corrections, pose corrections, misalignment."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    H, x = result["holes"], np.arange(len(result["holes"]))
+    joints = np.array([e["joint_correction_deg"] for e in H])
+    xyz = np.array([e["pose_correction"]["xyz_mm"] for e in H])
+    rot = np.array([e["pose_correction"]["rot_deg"] for e in H])
+    mis = np.array([[e[k]["misalignment_mm"] for k in ("nominal", "calibrated")] for e in H])
+    specs = {"insertion_joint_corrections.png": [("compensated − nominal, deg",
+                                                  joints, [f"q{k}" for k in range(1, 7)])],
+             "insertion_pose_corrections.png": [("position correction, mm", xyz, list("xyz")),
+                                                ("rotation correction, deg", rot,
+                                                 ["about x", "about y", "about z"])],
+             "insertion_misalignment.png": [("pin-tip misalignment |δ|, mm", mis,
+                                             ["nominal", "calibrated"])]}
+    Path(directory).mkdir(parents=True, exist_ok=True)
+    paths = []
+    for name, panels in specs.items():
+        fig = Figure(figsize=(10, 3.2 * len(panels)), layout="constrained")
+        for k, (label, Y, legend) in enumerate(panels):
+            ax, w = fig.add_subplot(len(panels), 1, k + 1), 0.8 / Y.shape[1]
+            for c in range(Y.shape[1]):
+                ax.bar(x + (c - (Y.shape[1] - 1) / 2) * w, Y[:, c], w, label=legend[c])
+            if Y is mis:
+                ax.axhline(result["clearance_mm"], color="k", ls="--", lw=1, label="clearance")
+                ax.set(yscale="log", ylim=(1e-4, 2 * Y.max()))
+            ax.set_xticks(x, [e["hole"] for e in H], fontsize=7)
+            ax.set_ylabel(label)
+            ax.legend(fontsize=7, ncol=4)
+        paths.append(str(Path(directory) / name))
+        FigureCanvasAgg(fig).print_png(paths[-1])
+    return paths
