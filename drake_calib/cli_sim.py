@@ -34,19 +34,19 @@ def cmd_compensate(args, progress) -> int:
 
 
 def cmd_insertion(args, progress) -> int:
-    from drake_calib.tasks import insertion
+    from drake_calib.tasks.insertion import Scenario, run
+    from drake_calib.tasks.insertion_summary import format_summary, load_scenario
 
-    scenario = insertion.load_scenario(args.scenario) if args.scenario else insertion.Scenario()
-    scenario.contact = bool(args.contact)
+    scenario = load_scenario(args.scenario) if args.scenario else Scenario()
+    scenario.contact = scenario.contact or bool(args.contact)
+    if args.holes:
+        scenario.contact_holes = args.holes
     if args.meshcat_html:
         scenario.meshcat_html = args.meshcat_html
     if args.output:
-        scenario.output_dir = args.output
-    out = insertion.run(scenario=scenario, progress=progress)
-    if args.json:
-        print(json.dumps(out))
-    else:
-        print(insertion.format_summary(out))
+        scenario.figures_dir = args.output
+    out = run(scenario=scenario, progress=progress)
+    print(json.dumps(out) if args.json else format_summary(out))
     return 0
 
 
@@ -77,7 +77,8 @@ def add_commands(sub, progress) -> None:
     i = sub.add_parser("insertion", help="the 24-hole pin insertion, nominal vs calibrated")
     i.add_argument("--scenario", help="insertion scenario YAML")
     i.add_argument("--contact", action="store_true", help="Drake contact simulation of each insertion")
-    i.add_argument("--meshcat-html", help="record one nominal and one calibrated insertion")
-    i.add_argument("-o", "--output", help="folder for figures")
+    i.add_argument("--holes", nargs="+", help="holes simulated in contact (default: all 24)")
+    i.add_argument("--meshcat-html", help="folder for one nominal and one calibrated recording")
+    i.add_argument("-o", "--output", help="folder for the figures (Figs 16, 17, 19)")
     i.add_argument("--json", action="store_true")
     i.set_defaults(func=lambda a: cmd_insertion(a, progress))

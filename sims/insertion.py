@@ -12,33 +12,14 @@ writes the whole result as JSON (atomically).
 import argparse
 import dataclasses
 import json
-import os
 import sys
-import tempfile
 from pathlib import Path
 
 from pydrake.common.yaml import yaml_load_typed
 
+from drake_calib.files import write_text_atomic
 from drake_calib.tasks.insertion import Scenario, run
-
-
-def _table(result: dict) -> str:
-    lines = ["hole | nominal: |δ| mm  tilt°  in  peak N | calibrated: |δ| mm  tilt°  in  peak N"]
-    for e in result["holes"]:
-        cells = []
-        for k in ("nominal", "calibrated"):
-            r, f = e[k], e[k]["peak_force_N"]
-            cells.append(f"{r['misalignment_mm']:8.3f} {r['tilt_deg']:6.3f} "
-                         f"{'yes' if r['inserted'] else 'NO ':>3} {'-' if f is None else f'{f:7.1f}':>7}")
-        lines.append(f"{e['hole']:>4} | {cells[0]}          | {cells[1]}")
-    lines.append(f"failed, nominal: {', '.join(result['failed_nominal']) or 'none'}")
-    lines.append(f"failed, calibrated: {', '.join(result['failed_calibrated']) or 'none'}")
-    if result["real_time_factor"] is not None:
-        lines.append(f"contact: {result['contact_sim_time_s']:.1f} s simulated in "
-                     f"{result['contact_wall_time_s']:.1f} s (real-time factor "
-                     f"{result['real_time_factor']:.2f}; build {result['contact_build_time_s']:.1f} s)")
-    lines.append(f"wall time {result['wall_time_s']:.1f} s")
-    return "\n".join(lines)
+from drake_calib.tasks.insertion_summary import format_summary, load_scenario
 
 
 def main(argv=None) -> int:
@@ -54,23 +35,18 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     scenario = Scenario()
     if args.scenario_file:
-        scenario = yaml_load_typed(schema=Scenario, filename=args.scenario_file,
-                                   child_name=args.scenario_name, defaults=scenario)
+        scenario = load_scenario(args.scenario_file, args.scenario_name)
     scenario = yaml_load_typed(schema=Scenario, data=args.scenario_text, defaults=scenario)
     changes = {"contact": args.contact or None, "contact_holes": args.holes,
                "figures_dir": args.figures, "meshcat_html": args.meshcat_html}
     scenario = dataclasses.replace(scenario, **{k: v for k, v in changes.items() if v})
     result = run(scenario=scenario, progress=lambda msg: print(f"[insertion] {msg}",
                                                                file=sys.stderr, flush=True))
-    print(_table(result))
+    print(format_summary(result))
     if args.output:
         path = Path(args.output)
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-        with os.fdopen(fd, "w") as f:
-            json.dump(result, f, indent=1)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
+        write_text_atomic(path, json.dumps(result, indent=1))
     return 0
 
 
