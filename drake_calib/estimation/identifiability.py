@@ -15,6 +15,7 @@ mm and deg, rows divided by the noise). Reports:
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numpy as np
 import scipy.linalg
@@ -25,16 +26,49 @@ COEF_TOL = 1e-3  # combination coefficients below this (relative) are dropped wh
 
 @dataclasses.dataclass
 class Identifiability:
+    """What :func:`analyze` found. The readable combinations, observability indices and
+    correlations are derived on first use (the solver itself needs only rank and subset)."""
+
     names: list[str]
     singular_values: np.ndarray       # of the column-normalised Jacobian of the free columns
     rank: int
     free: np.ndarray                  # (P,) bool: columns analysed
     identifiable: np.ndarray          # (P,) bool: a maximal identifiable subset
-    null_combinations: list[dict]     # [{name: coefficient}] readable null directions
-    group_sums: list[dict]            # [{name: coefficient}] identifiable combination per group
     condition_number: float           # σ_max / σ_rank of the identifiable directions (normalised)
-    observability: dict               # O1 … O5 on the identifiable subset
-    correlations: np.ndarray          # (k, k) of the identifiable subset
+    null_basis: np.ndarray            # (free, nullity) null directions in display units
+    subset_gram: np.ndarray           # JᵀJ of the identifiable subset (display units, weighted)
+    rows: int                         # rows of the Jacobian
+
+    @functools.cached_property
+    def _combinations(self):
+        return _readable(self.null_basis, [self.names[i] for i in np.flatnonzero(self.free)])
+
+    @property
+    def null_combinations(self) -> list[dict]:
+        """[{name: coefficient}] readable null directions (e.g. base_z − d1)."""
+        return self._combinations[0]
+
+    @property
+    def group_sums(self) -> list[dict]:
+        """[{name: coefficient}] the identifiable combination of each dependent group."""
+        return self._combinations[1]
+
+    @functools.cached_property
+    def observability(self) -> dict:
+        """O1 … O5 on the identifiable subset."""
+        if not self.rank:
+            return {}
+        s = np.sqrt(np.clip(np.linalg.eigvalsh(self.subset_gram)[::-1], 0.0, None))
+        return observability_indices(s, self.rows)
+
+    @functools.cached_property
+    def correlations(self) -> np.ndarray:
+        """(k, k) parameter correlations of the identifiable subset."""
+        if not self.rank:
+            return np.zeros((0, 0))
+        cov = np.linalg.pinv(self.subset_gram)
+        d = np.sqrt(np.clip(np.diag(cov), 1e-300, None))
+        return cov / np.outer(d, d)
 
     @property
     def num_free(self) -> int:
@@ -135,31 +169,6 @@ def analyze(J: np.ndarray, names: list[str], free=None, rank_tol: float = RANK_T
     null = Vt[rank:].T / norms[:, None]  # (k_free, n_null), display units
     if null.shape[1]:
         null = null / np.max(np.abs(null), axis=0)
-    free_names = [names[i] for i in cols]
-
-    null_combos, group_sums = [], []
-    if null.shape[1]:
-        R = _rref(null.T)
-        R[np.abs(R) < 1e-8] = 0.0
-        null_combos = [_combo(row, free_names) for row in R]
-        # groups: parameters connected through shared null directions
-        involved = np.abs(R) > COEF_TOL
-        groups: list[set] = []
-        for row in involved:
-            members = set(np.flatnonzero(row))
-            merged = [g for g in groups if g & members]
-            for g in merged:
-                members |= g
-                groups.remove(g)
-            groups.append(members)
-        for g in sorted(groups, key=min):
-            idx = sorted(g)
-            # identifiable combinations within the group: complement of the null space there
-            Ng = R[:, idx]
-            Ng = Ng[np.any(np.abs(Ng) > COEF_TOL, axis=1)]
-            comp = scipy.linalg.null_space(Ng)
-            for v in _rref(comp.T):
-                group_sums.append(_combo(v, [free_names[i] for i in idx]))
 
     # maximal identifiable subset by column-pivoted QR
     if priority is None:
@@ -169,16 +178,38 @@ def analyze(J: np.ndarray, names: list[str], free=None, rank_tol: float = RANK_T
     chosen = np.sort(piv[:rank])
     identifiable = np.zeros(P, bool)
     identifiable[cols[chosen]] = True
-    s_sub = np.linalg.svd(Jf[:, chosen], compute_uv=False) if rank else np.array([np.nan])
-    cov = np.linalg.pinv(Jf[:, chosen].T @ Jf[:, chosen]) if rank else np.zeros((0, 0))
-    d = np.sqrt(np.clip(np.diag(cov), 1e-300, None))
-    corr = cov / np.outer(d, d) if rank else cov
     return Identifiability(
         names=list(names), singular_values=s, rank=rank, free=free, identifiable=identifiable,
-        null_combinations=null_combos, group_sums=group_sums,
         condition_number=float(s[0] / s[rank - 1]) if rank else float("inf"),
-        observability=observability_indices(s_sub, J.shape[0]) if rank else {},
-        correlations=corr)
+        null_basis=null, subset_gram=Jf[:, chosen].T @ Jf[:, chosen], rows=J.shape[0])
+
+
+def _readable(null: np.ndarray, free_names: list[str]) -> tuple[list[dict], list[dict]]:
+    """Null directions as combinations (reduced row echelon form, pivots in parameter order)
+    and, for every group of parameters they connect, the identifiable combination(s)."""
+    null_combos, group_sums = [], []
+    if not null.shape[1]:
+        return null_combos, group_sums
+    R = _rref(null.T)
+    R[np.abs(R) < 1e-8] = 0.0
+    null_combos = [_combo(row, free_names) for row in R]
+    involved = np.abs(R) > COEF_TOL
+    groups: list[set] = []
+    for row in involved:
+        members = set(np.flatnonzero(row))
+        merged = [g for g in groups if g & members]
+        for g in merged:
+            members |= g
+            groups.remove(g)
+        groups.append(members)
+    for g in sorted(groups, key=min):
+        idx = sorted(g)
+        Ng = R[:, idx]
+        Ng = Ng[np.any(np.abs(Ng) > COEF_TOL, axis=1)]
+        comp = scipy.linalg.null_space(Ng)
+        for v in _rref(comp.T):
+            group_sums.append(_combo(v, [free_names[i] for i in idx]))
+    return null_combos, group_sums
 
 
 def combination_vector(combo: dict, names: list[str]) -> np.ndarray:

@@ -107,7 +107,8 @@ class CalibrationProblem:
             w = w * np.sqrt(row_weights)[:, None]
         if jacobian:
             r, J = self.model.residuals_and_jacobian(self.q, self.X_meas, e,
-                                                     self.rotation_residual, self.euler)
+                                                     self.rotation_residual, self.euler,
+                                                     self._meas_angles())
         else:
             r, J = self.residuals(e), None
         rw = (r * w).reshape(-1)
@@ -127,7 +128,17 @@ class CalibrationProblem:
 
     def residuals(self, e: np.ndarray) -> np.ndarray:
         """Unweighted residuals (N, 6) in SI, of the kind this problem fits."""
-        return self.model.residuals(self.q, self.X_meas, e, self.rotation_residual, self.euler)
+        return self.model.residuals(self.q, self.X_meas, e, self.rotation_residual, self.euler,
+                                    self._meas_angles())
+
+    def _meas_angles(self):
+        """Euler angles of the measured poses (computed once) for the Euler residual."""
+        if self.rotation_residual != "euler":
+            return None
+        if getattr(self, "_angles", None) is None:
+            from drake_calib.model.poses import matrix_to_euler
+            self._angles = matrix_to_euler(self.X_meas[:, :3, :3], self.euler)
+        return self._angles
 
     def subset(self, indices) -> "CalibrationProblem":
         """The same problem on a subset of poses (for cross-validation)."""

@@ -121,7 +121,7 @@ def _identify(problem, method, split, loss, loss_threshold, e0, max_iterations):
     cost0 = 0.5 * float(rw @ rw)
     e = e_start
     its_total = 0
-    memo = {"key": (e_start.tobytes(), weights.tobytes()), "value": (rw, Jw)}
+    memo = {(e_start.tobytes(), weights.tobytes()): (rw, Jw)}
     for _outer in range(1 if loss == "linear" else 12):
         e, its, st, msg = _solve(problem, method, e, estimated, split_used == "min-norm",
                                  ident.rank, weights, max_iterations, memo)
@@ -143,7 +143,7 @@ def _identify(problem, method, split, loss, loss_threshold, e0, max_iterations):
         rejected = int(np.sum(weights < 0.5))
         message = message or (f"{method}: converged" + (f"; {rejected} poses down-weighted by the "
                                                          f"{loss} loss" if rejected else ""))
-    last = memo["value"] if memo["key"] == (e.tobytes(), weights.tobytes()) else None
+    last = memo.get((e.tobytes(), weights.tobytes()))
     return finish(method, status, message, problem, e, estimated, its_total, cost0, ident,
                   pose_weights=weights, time_s=time.perf_counter() - t0, split=split_used,
                   evaluated=last)
@@ -186,12 +186,14 @@ def _solve(problem, method, e_start, estimated, min_norm, rank, weights, max_ite
         if not np.all(np.isfinite(e)):
             raise CalibrationError("non-finite parameters during the solve")
         key = (e.tobytes(), wkey)
-        if memo["key"] == key and (memo["value"][1] is not None or not jac):
-            rw, Jw = memo["value"]
+        if key in memo:
+            rw, Jw = memo[key]
         else:
             rw, Jw = problem.weighted(e, jacobian=jac, row_weights=weights)
             if jac:
-                memo["key"], memo["value"] = key, (rw, Jw)
+                while len(memo) >= 2:      # keep the current point and the last trial
+                    memo.pop(next(iter(memo)))
+                memo[key] = (rw, Jw)
         return rw, (Jw[:, idx] if jac else None)
 
     if method in ("lm", "study"):

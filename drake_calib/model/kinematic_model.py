@@ -30,8 +30,8 @@ import numpy as np
 
 from drake_calib.model.dh import DHTable
 from drake_calib.model.parameters import Parameter, ParameterSet, frame_parameters
-from drake_calib.model.poses import (euler_errors, euler_rate_matrix, inv_left_jacobian_so3,
-                                     matrix_to_euler, pose_residual)
+from drake_calib.model.poses import (euler_rate_matrix, inv_left_jacobian_so3, matrix_to_euler,
+                                     pose_residual, wrap_angle)
 
 _AXES = np.eye(3)
 PARALLEL_TOL = 1e-6  # rad: |α| below this makes two consecutive joint axes "parallel"
@@ -335,17 +335,19 @@ class KinematicModel:
         J = np.vstack([np.cross(W.T, p_end - np.array(origins)).T * s[:, None], W])
         return X, J
 
-    def residuals(self, q, X_meas, e=None, rotation: str = "log", seq: str = "XYZ") -> np.ndarray:
+    def residuals(self, q, X_meas, e=None, rotation: str = "log", seq: str = "XYZ",
+                  meas_angles=None) -> np.ndarray:
         """Pose residuals (N, 6) in m and rad. ``rotation="log"``: ``[p_pred − p_meas,
         log(R_pred R_measᵀ)]`` (default, never wraps); ``"euler"``: wrapped Euler-angle
-        differences in ``seq`` (the study's formulation; singular at gimbal lock)."""
+        differences in ``seq`` (the study's formulation; singular at gimbal lock).
+        ``meas_angles``: the measured poses' Euler angles, if already known."""
         X = self.poses(q, e)
         if rotation == "log":
             return pose_residual(X, X_meas)
-        return euler_errors(X, X_meas, seq)
+        return self._euler_residual(X, X_meas, seq, meas_angles)[0]
 
     def residuals_and_jacobian(self, q, X_meas, e=None, rotation: str = "log",
-                               seq: str = "XYZ") -> tuple[np.ndarray, np.ndarray]:
+                               seq: str = "XYZ", meas_angles=None) -> tuple[np.ndarray, np.ndarray]:
         """Residuals (N, 6) (see :meth:`residuals`) and their exact Jacobian (N, 6, P)."""
         X, J = self.poses_and_jacobian(q, e)
         J = J.copy()
@@ -353,12 +355,19 @@ class KinematicModel:
             r = pose_residual(X, X_meas)
             J[:, 3:, :] = inv_left_jacobian_so3(r[:, 3:]) @ J[:, 3:, :]
         elif rotation == "euler":
-            r = euler_errors(X, X_meas, seq)
-            E = euler_rate_matrix(matrix_to_euler(X[:, :3, :3], seq), seq)
-            J[:, 3:, :] = np.linalg.solve(E, J[:, 3:, :])
+            r, angles = self._euler_residual(X, X_meas, seq, meas_angles)
+            J[:, 3:, :] = np.linalg.solve(euler_rate_matrix(angles, seq), J[:, 3:, :])
         else:
             raise ValueError(f"rotation residual must be 'log' or 'euler', got {rotation!r}")
         return r, J
+
+    @staticmethod
+    def _euler_residual(X, X_meas, seq, meas_angles):
+        angles = matrix_to_euler(X[:, :3, :3], seq)
+        if meas_angles is None:
+            meas_angles = matrix_to_euler(np.asarray(X_meas)[:, :3, :3], seq)
+        dp = X[:, :3, 3] - np.asarray(X_meas)[:, :3, 3]
+        return np.concatenate([dp, wrap_angle(angles - meas_angles)], axis=1), angles
 
     # ------------------------------------------------------------------ scalar-generic path
     def pose_scalar(self, q, e, T=float):
