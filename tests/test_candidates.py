@@ -73,3 +73,12 @@ def test_unknown_candidate_is_refused(paper_sim):
     setup, _ = paper_sim
     with pytest.raises(InputError, match="unknown model"):
         apply_candidate(copy.deepcopy(setup), "quadratic")
+
+
+def test_encoder_readings_invert_the_joint_sag(models):
+    from drake_calib.systems.compliant_campaign import encoder_readings
+    _, compliant = models
+    c = np.array([0, 2e-6, 3e-6, 0, 0, 0])
+    q_enc = random_configurations(compliant, 10, np.random.default_rng(1))
+    q_link = q_enc + c * compliant.gravity_torque(q_enc)
+    assert np.abs(encoder_readings(q_link, c, compliant.gravity_torque) - q_enc).max() < 1e-12
