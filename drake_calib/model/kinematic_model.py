@@ -23,34 +23,18 @@ axis, applied to the predicted position in M).
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import Callable, Sequence
 
 import numpy as np
 
+from drake_calib.model import single_config
+from drake_calib.model.chain import Op, apply_batch, constant_segments, frame_ops, split_segments
 from drake_calib.model.dh import DHTable
 from drake_calib.model.parameters import Parameter, ParameterSet, frame_parameters
 from drake_calib.model.poses import (euler_rate_matrix, inv_left_jacobian_so3, matrix_to_euler,
                                      pose_residual, wrap_angle)
 
-_AXES = np.eye(3)
 PARALLEL_TOL = 1e-6  # rad: |α| below this makes two consecutive joint axes "parallel"
-
-
-@dataclasses.dataclass(frozen=True)
-class _Op:
-    kind: str                    # "R" rotation, "T" translation, "F" fixed transform
-    axis: int = 0                # 0, 1, 2 = x, y, z of the current frame
-    const: float = 0.0           # nominal value (rad or m)
-    joint: int = -1              # joint whose angle q adds to the value, or -1
-    params: tuple = ()           # (parameter index, feature) pairs; value += feature · e[index]
-    matrix: np.ndarray | None = None  # for "F"
-
-
-def _frame_ops(first: int) -> list[_Op]:
-    """Rx(α)·Ry(β)·Rz(γ)·T(x, y, z) with parameters first … first+5 in order x y z α β γ."""
-    return ([_Op("R", a, params=((first + 3 + a, "one"),)) for a in range(3)]
-            + [_Op("T", a, params=((first + a, "one"),)) for a in range(3)])
 
 
 class KinematicModel:
@@ -93,17 +77,17 @@ class KinematicModel:
         t = self.table
         n = t.num_joints
         params: list[Parameter] = frame_parameters("base", "base")
-        ops: list[_Op] = [_Op("F", matrix=self.X_MB)] + _frame_ops(0)
-        row_ops: list[list[_Op]] = []
+        ops: list[Op] = [Op("F", matrix=self.X_MB)] + frame_ops(0)
+        row_ops: list[list[Op]] = []
         for i in range(n):
             base = len(params)
             names = t.row_names(i)
             params += [Parameter(names[0], "angle", "dh"), Parameter(names[1], "length", "dh"),
                        Parameter(names[2], "length", "dh"), Parameter(names[3], "angle", "dh")]
-            rx = _Op("R", 0, t.alpha[i], params=((base, "one"),))
-            tx = _Op("T", 0, t.a[i], params=((base + 1, "one"),))
-            tz = _Op("T", 2, t.d[i], params=((base + 2, "one"),))
-            rz = _Op("R", 2, t.theta[i], joint=i, params=((base + 3, "one"),))
+            rx = Op("R", 0, t.alpha[i], params=((base, "one"),))
+            tx = Op("T", 0, t.a[i], params=((base + 1, "one"),))
+            tz = Op("T", 2, t.d[i], params=((base + 2, "one"),))
+            rz = Op("R", 2, t.theta[i], joint=i, params=((base + 3, "one"),))
             row_ops.append([rx, tx, rz, tz] if t.convention == "modified" else [rz, tz, tx, rx])
         params += frame_parameters("marker", "marker")
         marker_first = len(params) - 6
@@ -119,7 +103,7 @@ class KinematicModel:
             for i in self.parallel_rows():
                 name = (f"beta{i}" if t.convention == "modified" else f"beta{i + 1}")
                 k = add(Parameter(name, "angle", "hayati"))
-                ry = _Op("R", 1, 0.0, params=((k, "one"),))
+                ry = Op("R", 1, 0.0, params=((k, "one"),))
                 # modified: Rx(α) Ry(β) Tx(a) Rz Tz; standard: Rz Tz Tx Rx(α) Ry(β)
                 pos = 1 if t.convention == "modified" else 4
                 row_ops[i].insert(pos, ry)
@@ -135,8 +119,8 @@ class KinematicModel:
             row_ops[i][k_rz] = dataclasses.replace(row_ops[i][k_rz], params=tuple(extra_params))
         for row in row_ops:
             ops += row
-        ops.append(_Op("F", matrix=self.X_ER))
-        ops += _frame_ops(marker_first)
+        ops.append(Op("F", matrix=self.X_ER))
+        ops += frame_ops(marker_first)
         self._scale_index = None
         if self.tracker_scale:
             self._scale_index = [add(Parameter(f"scale_{c}", "scale", "scale")) for c in "xyz"]
@@ -193,52 +177,18 @@ class KinematicModel:
         return self._evaluate(q, e, jacobian=True)
 
     def _segments(self):
-        """The op list split into runs of configuration-independent ops and joint ops."""
         if getattr(self, "_segs", None) is None:
-            segs, run = [], []
-            for op in self._ops:
-                if op.joint >= 0 or any(f != "one" for _, f in op.params):
-                    if run:
-                        segs.append(("const", run))
-                        run = []
-                    segs.append(("joint", op))
-                else:
-                    run.append(op)
-            if run:
-                segs.append(("const", run))
-            self._segs = segs
+            self._segs = split_segments(self._ops)
         return self._segs
 
     def _constant_segments(self, e: np.ndarray) -> dict:
-        """Per constant run: its 4×4 product, and for each parameter in it the local axis and
-        origin before its op. Depends on e only, so it is cached for the last e (IK and
+        """:func:`~drake_calib.model.chain.constant_segments`, cached for the last e (IK and
         compensation evaluate many configurations with one e)."""
         key = e.tobytes()
         cached = getattr(self, "_const_cache", None)
-        if cached is not None and cached[0] == key:
-            return cached[1]
-        out = {}
-        for kind, seg in self._segments():
-            if kind != "const":
-                continue
-            C = np.eye(4)
-            ks, axes, origins, rots = [], [], [], []
-            for op in seg:
-                if op.kind == "F":
-                    C = C @ op.matrix
-                    continue
-                value = op.const
-                for k, _ in op.params:
-                    value += e[k]
-                    ks.append(k)
-                    axes.append(C[:3, op.axis].copy())
-                    origins.append(C[:3, 3].copy())
-                    rots.append(op.kind == "R")
-                _right_multiply(C, op.kind, op.axis, value)
-            out[id(seg)] = (C, ks, np.array(axes).T.reshape(3, -1), np.array(origins).T.reshape(3, -1),
-                            np.array(rots, bool))
-        self._const_cache = (key, out)
-        return out
+        if cached is None or cached[0] != key:
+            self._const_cache = cached = (key, constant_segments(self._segments(), e))
+        return cached[1]
 
     def _evaluate(self, q, e, jacobian: bool):
         q = self._check_q(q)
@@ -268,7 +218,7 @@ class KinematicModel:
                         col_origin[:, k] = X[:, :3, 3]
                         col_coef[:, k] = feats[feat]
                         col_rot[k] = op.kind == "R"
-                X = _apply(X, op.kind, op.axis, value)
+                X = apply_batch(X, op.kind, op.axis, value)
                 continue
             # a run of configuration-independent ops: one constant 4×4, with the local frame
             # before each parameterised op kept for the Jacobian columns
@@ -300,40 +250,12 @@ class KinematicModel:
         return X, J
 
     def pose_and_joint_jacobian(self, q, e=None) -> tuple[np.ndarray, np.ndarray]:
-        """One configuration, fast (for IK): X_MR (4×4) and the spatial Jacobian (6×n) of
-        [p_M; φ] with respect to the joint angles. With compliance or harmonic terms the effective
-        angle depends on q through them too; the columns then ignore that (small) dependence."""
-        q = np.asarray(q, float).reshape(-1)
-        e = self.zero() if e is None else np.asarray(e, dtype=float)
-        consts = self._constant_segments(e)
-        feats = None
-        X = np.eye(4)
-        axes, origins = [], []
-        for kind, seg in self._segments():
-            if kind == "const":
-                X = X @ consts[id(seg)][0]
-                continue
-            value = seg.const + (q[seg.joint] if seg.joint >= 0 else 0.0)
-            for k, feat in seg.params:
-                if feat == "one":
-                    value += e[k]
-                else:
-                    if feats is None:
-                        feats = {f: v[0] for f, v in self._features(q[None]).items()}
-                    value += feats[feat] * e[k]
-            if seg.joint >= 0:
-                axes.append(X[:3, seg.axis].copy())
-                origins.append(X[:3, 3].copy())
-            X = X @ _elementary(seg.kind, seg.axis, value)
-        if self._scale_index is not None:
-            s = 1.0 + e[self._scale_index]
-            p_end = X[:3, 3].copy()
-            X[:3, 3] = p_end * s
-        else:
-            s, p_end = np.ones(3), X[:3, 3]
-        W = np.array(axes).T
-        J = np.vstack([np.cross(W.T, p_end - np.array(origins)).T * s[:, None], W])
-        return X, J
+        """One configuration, fast (for IK): see :func:`single_config.pose_and_joint_jacobian`."""
+        return single_config.pose_and_joint_jacobian(self, q, e)
+
+    def pose_scalar(self, q, e, T=float):
+        """X_MR as a Drake ``RigidTransform_[T]``: see :func:`single_config.pose_scalar`."""
+        return single_config.pose_scalar(self, q, e, T)
 
     def residuals(self, q, X_meas, e=None, rotation: str = "log", seq: str = "XYZ",
                   meas_angles=None) -> np.ndarray:
@@ -368,79 +290,3 @@ class KinematicModel:
             meas_angles = matrix_to_euler(np.asarray(X_meas)[:, :3, :3], seq)
         dp = X[:, :3, 3] - np.asarray(X_meas)[:, :3, 3]
         return np.concatenate([dp, wrap_angle(angles - meas_angles)], axis=1), angles
-
-    # ------------------------------------------------------------------ scalar-generic path
-    def pose_scalar(self, q, e, T=float):
-        """X_MR as a Drake ``RigidTransform_[T]`` for one configuration, T ∈ {float, AutoDiffXd,
-        Expression}. ``e`` may hold T values (e.g. from ``InitializeAutoDiff``); ``q`` floats or T."""
-        from pydrake.math import RigidTransform_, RotationMatrix_
-
-        RT, RM = RigidTransform_[T], RotationMatrix_[T]
-        make_rot = (RM.MakeXRotation, RM.MakeYRotation, RM.MakeZRotation)
-        e = np.asarray(e).reshape(-1)
-        feats = None
-        if any(f != "one" for op in self._ops for _, f in op.params):
-            feats = {k: v[0] for k, v in self._features(np.asarray([q], dtype=float)).items()}
-        X = RT()
-        for op in self._ops:
-            if op.kind == "F":
-                X = X.multiply(RT(op.matrix.astype(object) if T is not float else op.matrix))
-                continue
-            value = T(op.const) if T is not float else op.const
-            if op.joint >= 0:
-                value = value + q[op.joint]
-            for k, feat in op.params:
-                value = value + (e[k] if feat == "one" else feats[feat] * e[k])
-            if op.kind == "R":
-                X = X.multiply(RT(make_rot[op.axis](value), np.array([T(0.0)] * 3 if T is not float
-                                                                      else np.zeros(3))))
-            else:
-                p = [T(0.0)] * 3 if T is not float else [0.0] * 3
-                p[op.axis] = value
-                X = X.multiply(RT(np.array(p)))
-        if self._scale_index is not None:
-            p = X.translation()
-            p = np.array([p[a] * (1.0 + e[k]) for a, k in enumerate(self._scale_index)])
-            X = RT(X.rotation(), p)
-        return X
-
-
-def _right_multiply(C: np.ndarray, kind: str, axis: int, value: float) -> None:
-    """C ← C · (elementary op), in place, for one 4×4."""
-    if kind == "T":
-        C[:3, 3] += C[:3, axis] * value
-        return
-    c, s = math.cos(value), math.sin(value)
-    i, j = _PAIRS[axis]
-    ci, cj = C[:3, i].copy(), C[:3, j]
-    C[:3, i] = c * ci + s * cj
-    C[:3, j] = c * cj - s * ci
-
-
-_PAIRS = [(1, 2), (2, 0), (0, 1)]
-
-
-def _elementary(kind: str, axis: int, value: float) -> np.ndarray:
-    """One elementary transform as a 4×4 matrix."""
-    T = np.eye(4)
-    if kind == "T":
-        T[axis, 3] = value
-        return T
-    c, s = np.cos(value), np.sin(value)
-    i, j = [(1, 2), (2, 0), (0, 1)][axis]
-    T[i, i], T[i, j], T[j, i], T[j, j] = c, -s, s, c
-    return T
-
-
-def _apply(X: np.ndarray, kind: str, axis: int, value: np.ndarray) -> np.ndarray:
-    """X · (elementary op) for a batch: rotation about / translation along ``axis`` by ``value``."""
-    if kind == "T":
-        X = X.copy()
-        X[:, :3, 3] += X[:, :3, axis] * value[:, None]
-        return X
-    c, s = np.cos(value)[:, None], np.sin(value)[:, None]
-    i, j = [(1, 2), (2, 0), (0, 1)][axis]
-    out = X.copy()
-    out[:, :3, i] = c * X[:, :3, i] + s * X[:, :3, j]
-    out[:, :3, j] = -s * X[:, :3, i] + c * X[:, :3, j]
-    return out
