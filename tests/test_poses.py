@@ -12,6 +12,7 @@ angles = st.lists(st.floats(-3.1, 3.1), min_size=3, max_size=3)
 SEQS = ["XYZ", "xyz", "ZYX", "zyx", "ZYZ"]
 
 
+@pytest.mark.filterwarnings("ignore:Gimbal lock")
 @settings(max_examples=60, deadline=None)
 @given(a=angles, seq=st.sampled_from(SEQS))
 def test_euler_round_trip(a, seq):
@@ -89,3 +90,12 @@ def test_bad_sequence_and_rotation_are_refused():
         poses.check_rotation(np.diag([1.0, 1.0, -1.0]), "test")
     with pytest.raises(InputError, match="orthonormal"):
         poses.check_rotation(np.eye(3) * 1.01, "test")
+
+
+@settings(max_examples=80, deadline=None)
+@given(w=st.lists(st.floats(-3.1, 3.1), min_size=3, max_size=3))
+def test_single_pose_residual_matches_batch(w):
+    X = poses.make_pose(poses.exp_so3(w), [0.1, 0.2, 0.3])
+    Y = poses.make_pose(poses.exp_so3([0.01, -0.02, 0.03]), [0.0, 0.0, 0.0])
+    assert np.allclose(poses.pose_residual_single(X, Y), poses.pose_residual(X[None], Y[None])[0],
+                       atol=1e-9)

@@ -13,6 +13,8 @@ Conventions (stated once, used everywhere):
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -142,6 +144,24 @@ def pose_residual(X_pred, X_meas) -> np.ndarray:
     dp = X_pred[..., :3, 3] - X_meas[..., :3, 3]
     dR = X_pred[..., :3, :3] @ np.swapaxes(X_meas[..., :3, :3], -1, -2)
     return np.concatenate([dp, log_so3(dR)], axis=-1)
+
+
+def log_so3_single(R: np.ndarray) -> np.ndarray:
+    """Rotation vector of one rotation matrix, without scipy's batch overhead (for IK loops);
+    falls back to :func:`log_so3` near θ = π where the closed form loses accuracy."""
+    c = (R[0, 0] + R[1, 1] + R[2, 2] - 1.0) * 0.5
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if c < -0.99:
+        return log_so3(R)
+    theta = math.acos(min(1.0, c))
+    k = 0.5 + theta * theta / 12.0 if theta < 1e-4 else 0.5 * theta / math.sin(theta)
+    return k * w
+
+
+def pose_residual_single(X_pred: np.ndarray, X_meas: np.ndarray) -> np.ndarray:
+    """:func:`pose_residual` for one pair of 4×4 poses (fast path)."""
+    dp = X_pred[:3, 3] - X_meas[:3, 3]
+    return np.concatenate([dp, log_so3_single(X_pred[:3, :3] @ X_meas[:3, :3].T)])
 
 
 def wrap_angle(a) -> np.ndarray:

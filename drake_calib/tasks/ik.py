@@ -22,7 +22,7 @@ import numpy as np
 
 from drake_calib.model.dh import DHTable
 from drake_calib.model.kinematic_model import KinematicModel
-from drake_calib.model.poses import inv_left_jacobian_so3, pose_residual
+from drake_calib.model.poses import inv_left_jacobian_so3, pose_residual_single
 
 _ANGLE_TOL = 1e-9     # rad: tolerance of the UR-likeness checks
 _LEN_TOL = 1e-11      # m: a point this far outside a reach boundary still counts as on it
@@ -234,7 +234,7 @@ def refine_ik(model: KinematicModel, X_MR_target, q0, e=None, *, tol_pos: float 
 
     def evaluate(qv):
         X, Jq = model.pose_and_joint_jacobian(qv, e)
-        r = pose_residual(X, target)
+        r = pose_residual_single(X, target)
         Jq[3:] = inv_left_jacobian_so3(r[3:]) @ Jq[3:]
         return r, Jq
 
