@@ -186,6 +186,8 @@ def test_not_ur_like_and_unreachable():
 @example(name="ur10", q=[0.0, 0.0, -0.65625, np.pi, 1.0, 0.0])      # wraps to exactly ±π
 @example(name="ur10", q=[1.6725495423396106, 0.0, 0.0, 0.0, 0.0, 0.0])
 @example(name="ur10", q=[0.7, 1e-9, np.pi, np.pi, 0.7, np.pi])      # elbow folded
+@example(name="ur10", q=[0.0, 0.0, 0.0, -1.0, -5.960464477539063e-08, 0.0])  # stretched, near-singular wrist
+@example(name="ur10", q=[0.0, 0.0, 0.0, -1.0, -1e-09, 0.0])
 def test_property_round_trip(name, q):
     table = TABLES[name]
     q = np.array(q)

@@ -25,9 +25,11 @@ from drake_calib.model.kinematic_model import KinematicModel
 from drake_calib.model.poses import inv_left_jacobian_so3, pose_residual_single
 
 _ANGLE_TOL = 1e-9     # rad: tolerance of the UR-likeness checks
-_LEN_TOL = 1e-11      # m: a point this far outside a reach boundary still counts as on it
+_LEN_TOL = 1e-9       # m: a point this far outside a reach boundary still counts as on it
 _VERIFY_TOL = 1e-7    # a closed-form branch whose FK misses by more than this is dropped
 _DEDUP_TOL = 1e-9     # rad: branches closer than this (after wrapping) are the same
+_WRIST_TOL = 1e-7    # |sin q5| below this the closed-form q6 is noise: if the elbow then cannot
+                     # reach, q6 is chosen as at the singularity
 
 
 def _rz(t: float) -> np.ndarray:
@@ -159,11 +161,14 @@ def ur_analytic_ik(table: DHTable, X_BE, *, nearest: bool = False) -> np.ndarray
 
             phi6 = math.atan2(-sg * row[1], sg * row[0]) if s5abs >= 1e-12 else ch.theta[5]
             Y, c3 = planar(phi6)
-            if s5abs < 1e-12 and abs(c3) > 1.0 + 1e-12:  # wrist singular, q6 free: q6 = 0 unless
-                phi6 = _best_free_phi6(planar, a2, a3, phi6)   # the elbow then cannot reach
+            lo, hi = abs(a2 - a3), abs(a2 + a3)
+            rho = math.hypot(Y[0, 3], Y[1, 3])
+            if ((s5abs < 1e-12 and abs(c3) > 1.0 + 1e-12)      # wrist singular, q6 free: q6 = 0
+                    or (s5abs < _WRIST_TOL and not lo - tol <= rho <= hi + tol)):  # or near it:
+                phi6 = _best_free_phi6(planar, a2, a3, phi6)   # unless the elbow then cannot reach
                 Y, c3 = planar(phi6)
             px, py = Y[0, 3], Y[1, 3]
-            rho, lo, hi = math.hypot(px, py), abs(a2 - a3), abs(a2 + a3)
+            rho = math.hypot(px, py)
             if not lo - tol <= rho <= hi + tol:          # elbow cannot reach
                 continue
             c3 = _clamp1(c3)
