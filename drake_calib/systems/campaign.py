@@ -34,13 +34,14 @@ from drake_calib.estimation.result import predicted_pose_std
 from drake_calib.estimation.solvers import identify
 from drake_calib.io.setup import PoseSpec, pose_matrix
 from drake_calib.io.measurements import Measurements, write_measurements
-from drake_calib.model.dh import load_dh
 from drake_calib.files import write_text_atomic
+from drake_calib.model.dh import load_dh
 from drake_calib.model.kinematic_model import KinematicModel
 from drake_calib.model.poses import error_stats, invert, make_pose
 from drake_calib.paths import robot_file
 from drake_calib.systems.robot import (add_actual_robot, add_joint_controller, dwell_trajectory,
                                        measure_dwells, nearest_order, plan_configurations)
+from drake_calib.tasks.pose_selection import select_poses
 from drake_calib.systems.tracker import (OpticalTrackerConfig, add_tracker_with_noise, band_sigma,
                                          unpack_measured_poses)
 
@@ -119,6 +120,8 @@ class Scenario:
     ki: float = 2000.0
     time_step_s: float = 1e-3
     method: str = "lm"
+    selection: str = "random"        # random | d-optimal (calibration poses; see pose_selection)
+    selection_candidates: int = 300
     truth_samples: int = 200
     output_csv: Optional[str] = None
     meshcat_html: Optional[str] = None
@@ -185,8 +188,16 @@ def simulate_campaign(scenario: Scenario, progress=None) -> Campaign:
     model = KinematicModel(table, invert(tc.X_WM) @ X_WB, X_ER)
     e_true = hidden_errors(scenario, model)
     n_cal, n = scenario.num_configurations, table.num_joints
-    q_all = plan_configurations(model, X_WB, tc, n_cal + scenario.num_validation,
-                                np.random.default_rng([scenario.seed, 2]), **_ranges(scenario))
+    rng, M = np.random.default_rng([scenario.seed, 2]), scenario.selection_candidates
+    if scenario.selection not in ("random", "d-optimal"):
+        raise ValueError(f"selection must be 'random' or 'd-optimal', got {scenario.selection!r}")
+    if scenario.selection == "random":
+        q_all = plan_configurations(model, X_WB, tc, n_cal + scenario.num_validation, rng,
+                                    **_ranges(scenario))
+    else:   # D-optimal calibration poses from M visible candidates; validation stays random
+        cand = plan_configurations(model, X_WB, tc, M + scenario.num_validation, rng,
+                                   **_ranges(scenario))
+        q_all = np.concatenate([cand[select_poses(model, cand[:M], n_cal)], cand[M:]])
     q0 = np.zeros(n)
     order = nearest_order(q0, q_all[:n_cal])
     last = q_all[order[-1]] if n_cal else q0
