@@ -9,6 +9,7 @@ from drake_calib.model.kinematic_model import KinematicModel
 from drake_calib.model.poses import make_pose
 from drake_calib.paths import data_dir, robot_file
 from drake_calib.pipeline import robot_table
+from drake_calib.reproduction.paper_simulation import given_errors  # noqa: F401 (for tests)
 
 
 @pytest.fixture(scope="session")
@@ -36,13 +37,3 @@ def paper_exp():
     meas = read_measurements(data_dir() / "paper_experiment_calibration.csv",
                              table=robot_table(setup), euler=setup.data.euler)
     return setup, meas
-
-
-def given_errors(model):
-    """The study's given errors: base +0.5, DH +0.3, marker +0.5 (mm, deg) in SI."""
-    P = model.parameters
-    z = np.zeros(len(P))
-    z[P.group_indices("base")] = 0.5
-    z[P.group_indices("dh")] = 0.3
-    z[P.group_indices("marker")] = 0.5
-    return P.from_display(z)

@@ -102,3 +102,15 @@ def save_outputs(out_dir, lines, result: dict, cal, meas, *, published=None, pro
                  title=cal.setup.description, published=published)
     if progress:
         progress(f"wrote {out}/summary.md, results.json, model.yaml and report/")
+
+
+def reproduction_main(doc: str, scenario_type, run, argv=None) -> int:
+    """The command line of a reproduction script: ``[-o DIR] [--quick]``."""
+    import argparse
+
+    p = argparse.ArgumentParser(description=doc.splitlines()[0])
+    p.add_argument("-o", "--output", default=scenario_type.output_dir)
+    p.add_argument("--quick", action="store_true")
+    a = p.parse_args(argv)
+    run(scenario=scenario_type(output_dir=a.output, quick=a.quick), progress=print)
+    return 0

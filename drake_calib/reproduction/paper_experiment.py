@@ -19,7 +19,7 @@ from drake_calib.io.setup import load_setup
 from drake_calib.model.poses import error_stats
 from drake_calib.paths import data_dir
 from drake_calib.pipeline import calibrate, make_problem, robot_table
-from drake_calib.reproduction.common import parameter_table, save_outputs
+from drake_calib.reproduction.common import parameter_table, reproduction_main, save_outputs
 
 PUBLISHED = {
     "base": [2.52, -8.17, -1.06, -0.25, -0.28, 0.07],
@@ -137,11 +137,4 @@ def run(*, scenario: Scenario, progress=None) -> dict:
 
 
 def main(argv=None) -> int:
-    import argparse
-
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("-o", "--output", default=Scenario.output_dir)
-    p.add_argument("--quick", action="store_true")
-    a = p.parse_args(argv)
-    run(scenario=Scenario(output_dir=a.output, quick=a.quick), progress=print)
-    return 0
+    return reproduction_main(__doc__, Scenario, run, argv)

@@ -21,8 +21,9 @@ from drake_calib.model.poses import error_stats
 from drake_calib.model.synthetic import NoiseModel, random_configurations, simulate
 from drake_calib.paths import data_dir
 from drake_calib.pipeline import calibrate, make_problem, nominal_model, robot_table
-from drake_calib.reproduction.common import (crlb_monte_carlo, parameter_table, save_outputs,
-                                             sums_table, truth_rms_mm)
+from drake_calib.reproduction.common import (crlb_monte_carlo, parameter_table,
+                                             reproduction_main, save_outputs, sums_table,
+                                             truth_rms_mm)
 
 PUBLISHED = {
     "before": [7.82, 10.23, 8.59, 1.64, 1.14, 1.74],
@@ -204,11 +205,4 @@ def run(*, scenario: Scenario, progress=None) -> dict:
 
 
 def main(argv=None) -> int:
-    import argparse
-
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("-o", "--output", default=Scenario.output_dir)
-    p.add_argument("--quick", action="store_true")
-    a = p.parse_args(argv)
-    run(scenario=Scenario(output_dir=a.output, quick=a.quick), progress=print)
-    return 0
+    return reproduction_main(__doc__, Scenario, run, argv)
