@@ -182,8 +182,8 @@ def ur_analytic_ik(table: DHTable, X_BE, *, nearest: bool = False) -> np.ndarray
     phi = np.array(sols).reshape(-1, 6)
     err = np.abs(_chain_fk(ch, phi)[:, :3, :] - X_BE[:3, :]).max(axis=(1, 2))
     qs = _wrap((phi if nearest else phi[err <= _VERIFY_TOL]) - ch.theta)
-    keep = [i for i in range(len(qs))
-            if not any(np.abs(_wrap(qs[i] - qs[j])).max() < _DEDUP_TOL for j in range(i))]
+    close = np.abs(_wrap(qs[:, None, :] - qs[None, :, :])).max(axis=2) < _DEDUP_TOL
+    keep = [i for i in range(len(qs)) if not close[i, :i].any()]
     return qs[keep].reshape(-1, 6)
 
 
