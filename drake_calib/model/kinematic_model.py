@@ -278,7 +278,7 @@ class KinematicModel:
             J[:, 3:, :] = inv_left_jacobian_so3(r[:, 3:]) @ J[:, 3:, :]
         elif rotation == "euler":
             r, angles = self._euler_residual(X, X_meas, seq, meas_angles)
-            J[:, 3:, :] = np.linalg.solve(euler_rate_matrix(angles, seq), J[:, 3:, :])
+            J[:, 3:, :] = np.linalg.inv(euler_rate_matrix(angles, seq)) @ J[:, 3:, :]  # inv@ beats solve here
         else:
             raise ValueError(f"rotation residual must be 'log' or 'euler', got {rotation!r}")
         return r, J
