@@ -35,7 +35,3 @@ def format_stats_table(rows: dict, published: dict | None = None) -> str:
             lines.append(f"{'  published':28s}" + "".join(
                 f"{v:8.2f}" if v is not None else f"{'—':>8s}" for v in published[name]))
     return "\n".join(lines)
-
-
-def position_errors_mm(X_pred, X_meas) -> np.ndarray:
-    return np.linalg.norm(np.asarray(X_pred)[:, :3, 3] - np.asarray(X_meas)[:, :3, 3], axis=1) * 1e3

@@ -159,10 +159,6 @@ def load_dh(path: str | Path) -> DHTable:
     return dh_from_dict(data, str(path))
 
 
-def _rx(c, s, one, zero):
-    return [[one, zero, zero, zero], [zero, c, -s, zero], [zero, s, c, zero], [zero, zero, zero, one]]
-
-
 def link_transform(convention: str, alpha: float, a: float, d: float, angle: float) -> np.ndarray:
     """The 4×4 transform of one DH row with joint angle already added (``angle = q + θ``)."""
     ca, sa, ct, st = math.cos(alpha), math.sin(alpha), math.cos(angle), math.sin(angle)
