@@ -6,7 +6,6 @@ the position / geodesic-angle error norms.
 """
 from __future__ import annotations
 
-
 from drake_calib.io.measurements import Measurements
 from drake_calib.io.model_file import CalibratedModel
 from drake_calib.model.poses import error_stats
