@@ -50,6 +50,37 @@ def cmd_insertion(args, progress) -> int:
     return 0
 
 
+def cmd_select_poses(args, progress) -> int:
+    import numpy as np
+
+    from drake_calib.errors import InputError
+    from drake_calib.files import write_text_atomic
+    from drake_calib.io.setup import load_setup, pose_matrix
+    from drake_calib.pipeline import nominal_model
+    from drake_calib.systems.tracker import OpticalTrackerConfig
+    from drake_calib.tasks.pose_selection import candidate_configurations, select_poses
+
+    setup = load_setup(args.setup)
+    if setup.base is None or setup.base.from_measurements is not None:
+        raise InputError(f"{setup.source}: select-poses needs the base pose X_MB given explicitly "
+                         "(rotation/euler_deg and translation_mm), not from measurements")
+    model = nominal_model(setup, X_MB=pose_matrix(setup.base, f"{setup.source}: base"))
+    rng = np.random.default_rng(args.seed)
+    progress(f"drawing {args.candidates} candidate configurations …")
+    cand = candidate_configurations(model, args.candidates, rng,
+                                    tracker=OpticalTrackerConfig() if args.visible else None,
+                                    min_height=args.min_height_mm * 1e-3,
+                                    self_collision=args.self_collision)
+    idx = select_poses(model, cand, args.n, criterion=args.criterion, seed=args.seed)
+    lines = [f"# {args.n} {args.criterion}-optimal configurations of {len(cand)} candidates "
+             f"(set-up {setup.source}, seed {args.seed})",
+             "pose," + ",".join(f"j{i + 1}_deg" for i in range(model.table.num_joints))]
+    lines += [f"{k + 1}," + ",".join(f"{v:.4f}" for v in np.degrees(cand[i])) for k, i in enumerate(idx)]
+    write_text_atomic(args.output, "\n".join(lines) + "\n")
+    progress(f"wrote {args.output}")
+    return 0
+
+
 def add_commands(sub, progress) -> None:
     c = sub.add_parser("campaign", help="simulate a closed-loop calibration campaign (Drake Diagram)")
     c.add_argument("--scenario", help="campaign scenario YAML (default: built-in)")
@@ -73,6 +104,20 @@ def add_commands(sub, progress) -> None:
     k.add_argument("--max-position-std-mm", type=float, default=None,
                    help="refuse targets where the predicted position std exceeds this")
     k.set_defaults(func=lambda a: cmd_compensate(a, progress))
+
+    p = sub.add_parser("select-poses", help="choose calibration configurations (D-optimal)")
+    p.add_argument("--setup", required=True, help="set-up with an explicit base pose")
+    p.add_argument("-n", "--n", type=int, default=30, help="configurations to select")
+    p.add_argument("--candidates", type=int, default=500)
+    p.add_argument("--criterion", default="D", choices=["D", "O1"])
+    p.add_argument("--min-height-mm", type=float, default=50.0,
+                   help="every link origin and the marker at least this high above the base plane")
+    p.add_argument("--visible", action="store_true",
+                   help="marker within the tracker's range and field of view (default tracker config)")
+    p.add_argument("--self-collision", action="store_true", help="reject self-colliding poses")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("-o", "--output", required=True, help="joints CSV (pose,j1_deg,…)")
+    p.set_defaults(func=lambda a: cmd_select_poses(a, progress))
 
     i = sub.add_parser("insertion", help="the 24-hole pin insertion, nominal vs calibrated")
     i.add_argument("--scenario", help="insertion scenario YAML")

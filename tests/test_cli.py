@@ -63,6 +63,7 @@ def test_crossval_json(capsys):
 
 def test_help_everywhere(capsys):
     for cmd in ([], ["calibrate"], ["evaluate"], ["identifiability"], ["crossval"], ["report"],
+                ["select-poses"],
                 ["export"], ["campaign"], ["compensate"], ["insertion"], ["demo"]):
         with pytest.raises(SystemExit) as e:
             main(cmd + ["--help"])
@@ -174,3 +175,13 @@ def test_unknown_setup_field(tmp_path, capsys):
     setup.write_text("robot: ur10\nestimaton: {}\n")
     code, _, err = run(capsys, "calibrate", EXP, "--setup", str(setup), "-o", str(tmp_path / "m.yaml"))
     assert code == 2 and "estimaton" in err
+
+
+def test_select_poses(tmp_path, capsys):
+    out = tmp_path / "configs.csv"
+    code, _, _ = run(capsys, "select-poses", "--setup", "paper-simulation", "-n", "12",
+                     "--candidates", "120", "-o", str(out))
+    rows = [l for l in out.read_text().splitlines() if l and not l.startswith("#")]
+    assert code == 0 and rows[0].startswith("pose,j1_deg") and len(rows) == 13
+    code, _, err = run(capsys, "select-poses", "--setup", "paper-experiment", "-o", str(tmp_path / "x.csv"))
+    assert code == 2 and "explicitly" in err and not (tmp_path / "x.csv").exists()
