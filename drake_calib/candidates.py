@@ -54,11 +54,10 @@ def apply_candidate(setup: Setup, name: str) -> Setup:
 
 def _prepare(setup: Setup, meas_all: Measurements):
     """Per-fold problem builder: refit X_MB on the training poses when the set-up fits it."""
-    def prepare(sub_problem):
+    def prepare(sub_problem, train_indices):
         if setup.base is not None and setup.base.from_measurements is None:
             return sub_problem
-        train = meas_all.subset([int(np.flatnonzero((meas_all.q == q).all(1))[0])
-                                 for q in sub_problem.q])
+        train = meas_all.subset(train_indices)
         model = sub_problem.model.replace(X_MB=np.eye(4))
         model = model.replace(X_MB=base_pose(setup, model, train)[0])
         return make_problem(setup, model, train)

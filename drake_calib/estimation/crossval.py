@@ -5,7 +5,7 @@ errors are kept so two models can be compared *paired* on the same poses (the di
 errors has a much smaller standard error than either error alone). Model selection uses only
 these numbers — never validation poses.
 
-A ``prepare`` callable may rebuild the problem from the training poses (e.g. to fit the nominal
+A ``prepare(problem, train_indices)`` callable may rebuild the problem from the training poses (e.g. to fit the nominal
 base pose X_MB inside each fold, so the held-out pose never leaks into the set-up).
 """
 from __future__ import annotations
@@ -47,7 +47,7 @@ def fold_indices(n: int, k: int | None, seed: int = 0) -> list[np.ndarray]:
 
 
 def cross_validate(problem: CalibrationProblem, *, k: int | None = None, seed: int = 0,
-                   prepare: Callable[[CalibrationProblem], CalibrationProblem] | None = None,
+                   prepare: Callable[[CalibrationProblem, np.ndarray], CalibrationProblem] | None = None,
                    **identify_kwargs) -> CrossValidation:
     """Held-out errors of every pose (see module docstring)."""
     n = problem.num_poses
@@ -59,7 +59,7 @@ def cross_validate(problem: CalibrationProblem, *, k: int | None = None, seed: i
         train = np.setdiff1d(np.arange(n), held)
         sub = problem.subset(train)
         if prepare is not None:
-            sub = prepare(sub)
+            sub = prepare(sub, train)
         res = identify(sub, **identify_kwargs)
         ok += res.status == "converged"
         X_pred = sub.model.poses(problem.q[held], res.e)

@@ -31,8 +31,8 @@ from drake_calib.model import single_config
 from drake_calib.model.chain import Op, apply_batch, constant_segments, frame_ops, split_segments
 from drake_calib.model.dh import DHTable
 from drake_calib.model.parameters import Parameter, ParameterSet, frame_parameters
-from drake_calib.model.poses import (euler_rate_matrix, inv_left_jacobian_so3, matrix_to_euler,
-                                     pose_residual, wrap_angle)
+from drake_calib.model.poses import (euler_errors, euler_rate_matrix, inv_left_jacobian_so3,
+                                     matrix_to_euler, pose_residual)
 
 PARALLEL_TOL = 1e-6  # rad: |α| below this makes two consecutive joint axes "parallel"
 
@@ -286,7 +286,4 @@ class KinematicModel:
     @staticmethod
     def _euler_residual(X, X_meas, seq, meas_angles):
         angles = matrix_to_euler(X[:, :3, :3], seq)
-        if meas_angles is None:
-            meas_angles = matrix_to_euler(np.asarray(X_meas)[:, :3, :3], seq)
-        dp = X[:, :3, 3] - np.asarray(X_meas)[:, :3, 3]
-        return np.concatenate([dp, wrap_angle(angles - meas_angles)], axis=1), angles
+        return euler_errors(X, X_meas, seq, pred_angles=angles, meas_angles=meas_angles), angles

@@ -169,13 +169,18 @@ def wrap_angle(a) -> np.ndarray:
     return (np.asarray(a, float) + np.pi) % (2 * np.pi) - np.pi
 
 
-def euler_errors(X_pred, X_meas, seq: str = "XYZ") -> np.ndarray:
+def euler_errors(X_pred, X_meas, seq: str = "XYZ", *, pred_angles=None,
+                 meas_angles=None) -> np.ndarray:
     """(N, 6) per-axis errors as the study tabulates them: position difference (m) and wrapped
-    Euler-angle differences (rad) in the sequence ``seq``."""
+    Euler-angle differences (rad) in the sequence ``seq``. The Euler angles of either side may be
+    passed in when already known."""
     X_pred, X_meas = np.asarray(X_pred, float), np.asarray(X_meas, float)
+    if pred_angles is None:
+        pred_angles = matrix_to_euler(X_pred[..., :3, :3], seq)
+    if meas_angles is None:
+        meas_angles = matrix_to_euler(X_meas[..., :3, :3], seq)
     dp = X_pred[..., :3, 3] - X_meas[..., :3, 3]
-    da = wrap_angle(matrix_to_euler(X_pred[..., :3, :3], seq) - matrix_to_euler(X_meas[..., :3, :3], seq))
-    return np.concatenate([dp, da], axis=-1)
+    return np.concatenate([dp, wrap_angle(pred_angles - meas_angles)], axis=-1)
 
 
 def _norm_stats(values: np.ndarray) -> dict:
