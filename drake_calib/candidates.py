@@ -5,7 +5,9 @@ Each candidate switches on optional terms of the :class:`KinematicModel`:
 ==================  ==========================================================================
 geometric           the study's 36 parameters
 hayati              + Hayati β tilts for nominally parallel joints (UR joints 3, 4)
-compliance-23       + joint compliance c_i·τ_i(q) under gravity on joints 2, 3
+compliance-2        + joint compliance c_i·τ_i(q) under gravity on the shoulder (joint 2)
+compliance-3        + on the elbow (joint 3)
+compliance-23       + on joints 2, 3
 compliance-234      + on joints 2, 3, 4
 compliance-2345     + on joints 2 … 5
 harmonic-23         + first-harmonic joint errors on joints 2, 3
@@ -13,8 +15,11 @@ tracker-scale       + a length scale per tracker axis
 compliance-23+hayati  both
 ==================  ==========================================================================
 
-``select_model`` picks the simplest candidate whose held-out position error beats the geometric
-model's by more than two paired standard errors — on the calibration data alone.
+``select_model`` picks the simplest candidate (fewest parameters; among equally simple ones the
+lowest held-out error) whose held-out position error beats the geometric model's by more than two
+paired standard errors — on the calibration data alone. The held-out error of the model chosen
+this way is optimistic (the choice looked at those same errors); ``nested_cross_validate`` measures
+the whole procedure — selection and fit — on poses neither of them saw.
 """
 from __future__ import annotations
 
@@ -23,14 +28,18 @@ import copy
 import numpy as np
 
 from drake_calib.errors import InputError
-from drake_calib.estimation.crossval import cross_validate, paired_gain
+from drake_calib.estimation.crossval import CrossValidation, cross_validate, fold_indices, paired_gain
+from drake_calib.estimation.noise_floor import noise_floor
 from drake_calib.io.measurements import Measurements
 from drake_calib.io.setup import Setup
-from drake_calib.pipeline import base_pose, make_problem, nominal_model
+from drake_calib.model.poses import pose_residual
+from drake_calib.pipeline import base_pose, calibrate, make_problem, nominal_model
 
 CANDIDATES = {
     "geometric": {},
     "hayati": {"hayati": True},
+    "compliance-2": {"compliance_joints": [2]},
+    "compliance-3": {"compliance_joints": [3]},
     "compliance-23": {"compliance_joints": [2, 3]},
     "compliance-234": {"compliance_joints": [2, 3, 4]},
     "compliance-2345": {"compliance_joints": [2, 3, 4, 5]},
@@ -74,9 +83,20 @@ def cross_validate_candidate(setup: Setup, meas: Measurements, name: str, k=None
     return cv, model.num_parameters
 
 
+def _fit_summary(cal) -> dict:
+    """The fit on all poses: residual RMS, identified directions, condition, the noise floor."""
+    res = cal.result
+    return {"status": res.status, "rms_position_mm": res.rms_position_mm,
+            "rms_angle_deg": res.rms_angle_deg, "rank": int(res.identifiability.rank),
+            "condition_number": float(res.identifiability.condition_number),
+            "noise_floor": noise_floor(res.residuals[res.accepted],
+                                       int(res.identified.sum())).to_dict()}
+
+
 def compare_candidates(setup: Setup, meas: Measurements, *, k=None, candidates=None,
-                       progress=None, seed=0) -> dict:
-    """Cross-validated held-out errors of each candidate and the paired gain over geometric."""
+                       progress=None, seed=0, calibration_fit: bool = True) -> dict:
+    """Cross-validated held-out errors of each candidate and the paired gain over geometric;
+    with ``calibration_fit`` also each candidate's fit on all poses and its noise floor."""
     names = list(candidates or CANDIDATES)
     if "geometric" not in names:
         names.insert(0, "geometric")
@@ -90,20 +110,29 @@ def compare_candidates(setup: Setup, meas: Measurements, *, k=None, candidates=N
         cv, P = cross_validate_candidate(setup, meas, n, k=k, seed=seed)
         cvs[n] = cv
         entry = {"name": n, "parameters": P, **cv.to_dict()}
+        if calibration_fit:
+            entry["calibration"] = _fit_summary(calibrate(apply_candidate(copy.deepcopy(setup), n), meas))
         results.append(entry)
     for entry in results:
         if entry["name"] != "geometric":
             entry["gain_vs_geometric"] = paired_gain(cvs["geometric"], cvs[entry["name"]])
-    chosen, reason = "geometric", "no candidate beats the geometric model by > 2 paired s.e."
-    for entry in sorted(results, key=lambda e: e["parameters"]):
-        g = entry.get("gain_vs_geometric")
-        if g and g["gain_mm"] > 0 and g["z"] > SIGNIFICANCE:
-            chosen = entry["name"]
-            reason = (f"simplest model with a significant gain: {g['gain_mm']:.4f} mm "
-                      f"± {g['se_mm']:.4f} (z = {g['z']:.1f})")
-            break
+    chosen, reason = choose(results)
     scheme = "leave-one-out" if k is None else f"{k}-fold"
     return {"scheme": scheme, "candidates": results, "chosen": chosen, "reason": reason}
+
+
+def choose(results: list[dict]) -> tuple[str, str]:
+    """The selection rule on ``compare_candidates`` entries: the fewest parameters, then the lowest
+    held-out position error, among those with a paired gain over geometric > SIGNIFICANCE s.e."""
+    significant = [e for e in results if e.get("gain_vs_geometric")
+                   and e["gain_vs_geometric"]["gain_mm"] > 0
+                   and e["gain_vs_geometric"]["z"] > SIGNIFICANCE]
+    if not significant:
+        return "geometric", f"no candidate beats the geometric model by > {SIGNIFICANCE:g} paired s.e."
+    best = min(significant, key=lambda e: (e["parameters"], e["position_mm"]["mean"]))
+    g = best["gain_vs_geometric"]
+    return best["name"], (f"simplest model with a significant gain: {g['gain_mm']:.4f} mm "
+                          f"± {g['se_mm']:.4f} (z = {g['z']:.1f})")
 
 
 def select_model(setup: Setup, meas: Measurements, *, k=None, progress=None) -> dict:
@@ -111,3 +140,35 @@ def select_model(setup: Setup, meas: Measurements, *, k=None, progress=None) -> 
     out = compare_candidates(setup, meas, k=k, progress=progress)
     apply_candidate(setup, out["chosen"])
     return out
+
+
+def nested_cross_validate(setup: Setup, meas: Measurements, *, k=None, inner_k=10, candidates=None,
+                          progress=None, seed=0) -> dict:
+    """Held-out error of the whole procedure ``calibrate --model auto`` runs.
+
+    Outer folds (leave-one-out when ``k`` is None) hold poses out of everything: on the remaining
+    poses the candidates are compared by ``inner_k``-fold cross-validation, the chosen model is
+    calibrated (the base pose refitted as the set-up says) and predicts the held-out poses. The
+    result is what a user should expect on poses the calibration never saw, selection included."""
+    n = len(meas)
+    pos, ang = np.full(n, np.nan), np.full(n, np.nan)
+    chosen, converged = [], 0
+    folds = fold_indices(n, k, seed)
+    for i, held in enumerate(folds):
+        if progress:
+            progress(f"nested cross-validation: outer fold {i + 1}/{len(folds)} …")
+        train = meas.subset(np.setdiff1d(np.arange(n), held))
+        inner = compare_candidates(setup, train, k=inner_k if inner_k < len(train) else None,
+                                   candidates=candidates, seed=seed, calibration_fit=False)
+        cal = calibrate(apply_candidate(copy.deepcopy(setup), inner["chosen"]), train)
+        converged += cal.result.status == "converged"
+        r = pose_residual(cal.model.poses(meas.q[held], cal.e), meas.X_MR[held])
+        pos[held] = np.linalg.norm(r[:, :3], axis=1) * 1e3
+        ang[held] = np.degrees(np.linalg.norm(r[:, 3:], axis=1))
+        chosen.append(inner["chosen"])
+    cv = CrossValidation(folds=len(folds), position_mm=pos, angle_deg=ang, converged=converged)
+    names, counts = np.unique(chosen, return_counts=True)
+    return {"scheme": "leave-one-out" if k is None or k >= n else f"{k}-fold",
+            "inner_scheme": f"{inner_k}-fold" if inner_k < n - 1 else "leave-one-out",
+            **cv.to_dict(), "chosen_per_fold": chosen,
+            "chosen_counts": {str(a): int(b) for a, b in zip(names, counts)}}

@@ -107,24 +107,39 @@ def cmd_identifiability(args) -> int:
 
 
 def cmd_crossval(args) -> int:
-    from drake_calib.candidates import compare_candidates
+    from drake_calib.candidates import compare_candidates, nested_cross_validate
 
     setup, meas = _load(args)
     setup = _apply_overrides(setup, args)
     names = args.candidates.split(",") if args.candidates else None
+    if args.inner_k is not None and args.inner_k < 2:
+        raise InputError(f"--inner-k {args.inner_k}: needs at least 2 folds")
     out = compare_candidates(setup, meas, k=args.k, candidates=names, progress=_progress)
+    if args.nested:
+        out["nested"] = nested_cross_validate(setup, meas, k=args.k, inner_k=args.inner_k or 10,
+                                              candidates=names, progress=_progress)
     if args.json:
         print(json.dumps(out))
-    else:
-        print(f"{out['scheme']} on {len(meas)} calibration poses (held-out error per pose)")
-        print(f"{'model':24s}{'params':>7s}{'pos mean mm':>13s}{'± se':>8s}{'angle mean deg':>16s}"
-              f"{'gain vs geometric mm':>23s}")
-        for c in out["candidates"]:
-            g = c.get("gain_vs_geometric")
-            gain = f"{g['gain_mm']:+.4f} ± {g['se_mm']:.4f}" if g else "—"
-            print(f"{c['name']:24s}{c['parameters']:7d}{c['position_mm']['mean']:13.4f}"
-                  f"{c['position_mm']['se']:8.4f}{c['angle_deg']['mean']:16.4f}{gain:>23s}")
-        print(f"chosen: {out['chosen']} ({out['reason']})")
+        return 0
+    print(f"{out['scheme']} on {len(meas)} calibration poses (held-out error per pose)")
+    print(f"{'model':22s}{'params':>7s}{'pos mean mm':>12s}{'± se':>8s}{'angle deg':>10s}"
+          f"{'gain vs geometric mm':>23s}{'floor mm':>10s}{'floor deg':>10s}")
+    for c in out["candidates"]:
+        g = c.get("gain_vs_geometric")
+        gain = f"{g['gain_mm']:+.4f} ± {g['se_mm']:.4f}" if g else "—"
+        nf = c["calibration"]["noise_floor"]
+        print(f"{c['name']:22s}{c['parameters']:7d}{c['position_mm']['mean']:12.4f}"
+              f"{c['position_mm']['se']:8.4f}{c['angle_deg']['mean']:10.4f}{gain:>23s}"
+              f"{nf['position_mm']:10.4f}{nf['angle_deg']:10.4f}")
+    print(f"chosen: {out['chosen']} ({out['reason']})")
+    print("floor: the held-out error the measurement noise alone causes (estimated from the "
+          "model's residuals on all poses); no model predicts a noisy pose better than that")
+    if args.nested:
+        n = out["nested"]
+        counts = ", ".join(f"{k} ×{v}" for k, v in n["chosen_counts"].items())
+        print(f"nested ({n['scheme']} outside, {n['inner_scheme']} selection inside): the whole "
+              f"procedure on poses it never saw: {n['position_mm']['mean']:.4f} ± "
+              f"{n['position_mm']['se']:.4f} mm, {n['angle_deg']['mean']:.4f} deg; chosen {counts}")
     return 0
 
 
@@ -223,6 +238,10 @@ def build_parser() -> argparse.ArgumentParser:
     setup_args(x)
     x.add_argument("--k", type=int, default=None, help="k-fold (default: leave-one-out)")
     x.add_argument("--candidates", help="comma-separated candidate names (default: all)")
+    x.add_argument("--nested", action="store_true",
+                   help="also the held-out error of selection + fit together (nested folds)")
+    x.add_argument("--inner-k", type=int, default=None,
+                   help="folds of the selection inside each outer fold (default 10)")
     x.add_argument("--json", action="store_true")
     x.set_defaults(func=cmd_crossval)
 

@@ -82,3 +82,36 @@ def test_encoder_readings_invert_the_joint_sag(models):
     q_enc = random_configurations(compliant, 10, np.random.default_rng(1))
     q_link = q_enc + c * compliant.gravity_torque(q_enc)
     assert np.abs(encoder_readings(q_link, c, compliant.gravity_torque) - q_enc).max() < 1e-12
+
+
+def _entry(name, params, mean, gain=None, z=None):
+    e = {"name": name, "parameters": params, "position_mm": {"mean": mean}}
+    if gain is not None:
+        e["gain_vs_geometric"] = {"gain_mm": gain, "se_mm": gain / z, "z": z}
+    return e
+
+
+def test_choice_is_the_fewest_parameters_then_the_lowest_error():
+    results = [_entry("geometric", 36, 0.31), _entry("a", 37, 0.27, 0.04, 2.6),
+               _entry("b", 37, 0.25, 0.06, 2.7), _entry("c", 38, 0.20, 0.11, 9.0),
+               _entry("d", 36 + 1, 0.24, 0.07, 1.9)]
+    from drake_calib.candidates import choose
+    assert choose(results)[0] == "b"          # d is better but not significant
+    assert choose(results[:1] + results[3:])[0] == "c"
+    assert choose(results[:1] + results[4:])[0] == "geometric"
+
+
+def test_nested_cross_validation_on_geometric_data(paper_sim):
+    setup, meas = paper_sim
+    from drake_calib.candidates import cross_validate_candidate, nested_cross_validate
+    from drake_calib.io.setup import pose_matrix
+    from drake_calib.pipeline import nominal_model
+    model = nominal_model(setup, X_MB=pose_matrix(setup.base, "base"))
+    X = simulate(model, meas.q, given_errors(model), NoiseModel(), seed=12)
+    sim = Measurements(meas.pose_ids, meas.q, X, source="simulated")
+    out = nested_cross_validate(setup, sim, k=3, inner_k=3, candidates=["geometric", "compliance-3"])
+    assert out["chosen_counts"] == {"geometric": 3} and out["converged_folds"] == 3
+    # every outer fold chose geometric, so the nested errors are geometric 3-fold CV's, exactly
+    cv, _ = cross_validate_candidate(setup, sim, "geometric", k=3)
+    assert np.isclose(out["position_mm"]["mean"], cv.position_mm.mean(), rtol=1e-6)
+    assert np.isclose(out["angle_deg"]["mean"], cv.angle_deg.mean(), rtol=1e-6)

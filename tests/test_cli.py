@@ -185,3 +185,18 @@ def test_select_poses(tmp_path, capsys):
     assert code == 0 and rows[0].startswith("pose,j1_deg") and len(rows) == 13
     code, _, err = run(capsys, "select-poses", "--setup", "paper-experiment", "-o", str(tmp_path / "x.csv"))
     assert code == 2 and "explicitly" in err and not (tmp_path / "x.csv").exists()
+
+
+def test_crossval_nested_json(capsys):
+    code, out, _ = run(capsys, "crossval", SIM, "--setup", "paper-simulation", "--k", "3",
+                       "--inner-k", "3", "--candidates", "geometric,compliance-3", "--nested",
+                       "--json")
+    d = json.loads(out)
+    assert code == 0 and sum(d["nested"]["chosen_counts"].values()) == 3
+    assert d["candidates"][0]["calibration"]["noise_floor"]["position_mm"] > 0
+
+
+def test_crossval_refuses_one_inner_fold(capsys):
+    code, _, err = run(capsys, "crossval", SIM, "--setup", "paper-simulation", "--nested",
+                       "--inner-k", "1")
+    assert code == 2 and "--inner-k 1" in err

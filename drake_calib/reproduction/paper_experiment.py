@@ -4,15 +4,17 @@ The calibration is run under each base initialisation — single pose 1 (the stu
 all-pose fit (our default) and the printed matrix — and evaluated on the 30 calibration poses
 (Tables 14, 15). The study's 10 validation poses are not published, so generalisation is measured
 by leave-one-out cross-validation on the calibration poses, for the geometric model and for each
-non-geometric candidate (joint compliance, harmonics, Hayati, tracker scale).
+non-geometric candidate (joint compliance, harmonics, Hayati, tracker scale), with each model's
+noise floor and a nested cross-validation of selection and fit together.
 """
 import copy
 import dataclasses
 
 import numpy as np
 
-from drake_calib.candidates import apply_candidate, compare_candidates
+from drake_calib.candidates import apply_candidate, compare_candidates, nested_cross_validate
 from drake_calib.estimation.crossval import cross_validate
+from drake_calib.estimation.noise_floor import joint_rounding_noise
 from drake_calib.evaluation import format_stats_table
 from drake_calib.io.measurements import read_measurements
 from drake_calib.io.setup import load_setup
@@ -104,27 +106,7 @@ def run(*, scenario: Scenario, progress=None) -> dict:
                        for k, c in runs.items()},
               "leave_one_out": cvd}
     if scenario.candidates:
-        say("cross-validating the candidate models …")
-        cmp = compare_candidates(copy.deepcopy(setup), meas, k=None if not scenario.quick else 10,
-                                 progress=say)
-        result["candidates"] = cmp
-        lines += [f"### Candidate models ({cmp['scheme']} on the calibration poses)", "```",
-                  f"{'model':24s}{'params':>7s}{'rank':>6s}{'cond':>7s}{'cal. RMS mm':>12s}"
-                  f"{'CV pos mean mm':>16s}{'± se':>8s}{'CV angle deg':>14s}{'gain vs geometric':>20s}"]
-        for c in cmp["candidates"]:
-            s2 = apply_candidate(copy.deepcopy(setup), c["name"])
-            cc = calibrate(s2, meas)
-            g = c.get("gain_vs_geometric")
-            idf = cc.result.identifiability
-            lines.append(f"{c['name']:24s}{c['parameters']:7d}{idf.rank:6d}{idf.condition_number:7.0f}"
-                         f"{cc.result.rms_position_mm:12.3f}"
-                         f"{c['position_mm']['mean']:16.3f}{c['position_mm']['se']:8.3f}"
-                         f"{c['angle_deg']['mean']:14.3f}"
-                         + (f"{g['gain_mm']:+10.3f} ± {g['se_mm']:.3f}" if g else f"{'—':>20s}"))
-        lines += ["```", f"Chosen (simplest with a paired gain > 2 s.e.): **{cmp['chosen']}** — "
-                  f"{cmp['reason']}.", "rank/cond: identified directions and condition number of "
-                  "the column-normalised Jacobian (Hayati β adds two directions for the parallel "
-                  "joints 2-3-4).", ""]
+        lines += candidate_section(setup, meas, result, quick=scenario.quick, say=say)
     lines += ["## What the data cannot reproduce", "",
               "- Table 14's position triple (2.20 3.24 3.24 mm): no base initialisation gives it "
               "(see above); the angles are reproduced with the single-pose base.",
@@ -134,6 +116,49 @@ def run(*, scenario: Scenario, progress=None) -> dict:
                  published={"calibrated": PUBLISHED["after"]}, progress=say)
     print("\n".join(lines))
     return {"json": result, "text": "\n".join(lines)}
+
+
+def candidate_section(setup, meas, result: dict, *, quick: bool, say) -> list[str]:
+    """Cross-validated candidates, their noise floors, and the nested estimate of the procedure."""
+    say("cross-validating the candidate models …")
+    cmp = compare_candidates(copy.deepcopy(setup), meas, k=None if not quick else 10, progress=say)
+    outer, inner = (None, 10) if not quick else (5, 5)
+    nested = nested_cross_validate(copy.deepcopy(setup), meas, k=outer, inner_k=inner, progress=say)
+    fit = calibrate(apply_candidate(copy.deepcopy(setup), cmp["chosen"]), meas)
+    h = np.radians(0.01)
+    rounding = joint_rounding_noise(fit.model, meas.q, fit.e, h)
+    result.update(candidates=cmp, nested=nested,
+                  joint_rounding={"resolution_deg": 0.01, "rms_position_mm": rounding[0] * 1e3,
+                                  "rms_angle_deg": float(np.degrees(rounding[1]))})
+    lines = [f"### Candidate models ({cmp['scheme']} on the calibration poses)", "```",
+             f"{'model':22s}{'params':>7s}{'rank':>6s}{'cond':>7s}{'cal. RMS mm':>12s}"
+             f"{'CV pos mm':>11s}{'± se':>7s}{'CV deg':>8s}{'gain vs geometric':>20s}"
+             f"{'floor mm':>10s}{'floor deg':>10s}"]
+    for c in cmp["candidates"]:
+        g, fc = c.get("gain_vs_geometric"), c["calibration"]
+        nf = fc["noise_floor"]
+        lines.append(f"{c['name']:22s}{c['parameters']:7d}{fc['rank']:6d}{fc['condition_number']:7.0f}"
+                     f"{fc['rms_position_mm']:12.3f}{c['position_mm']['mean']:11.3f}"
+                     f"{c['position_mm']['se']:7.3f}{c['angle_deg']['mean']:8.3f}"
+                     + (f"{g['gain_mm']:+10.3f} ± {g['se_mm']:.3f}" if g else f"{'—':>20s}")
+                     + f"{nf['position_mm']:10.3f}{nf['angle_deg']:10.3f}")
+    counts = ", ".join(f"{k} in {v}" for k, v in nested["chosen_counts"].items())
+    lines += ["```", f"Chosen (fewest parameters with a paired gain > 2 s.e.): **{cmp['chosen']}** — "
+              f"{cmp['reason']}.", "",
+              "rank/cond: identified directions and condition number of the column-normalised "
+              "Jacobian. floor: E‖ε‖ of the measurement noise estimated from that model's "
+              "residuals on all poses — what a held-out pose's error cannot go below, whatever "
+              "the model.", "",
+              f"The chosen model's cross-validated error is optimistic: the choice looked at it. "
+              f"Nested ({nested['scheme']} outside, selection by {nested['inner_scheme']} inside "
+              f"each outer fold), the whole procedure predicts poses it never saw to "
+              f"**{nested['position_mm']['mean']:.3f} ± {nested['position_mm']['se']:.3f} mm** "
+              f"and **{nested['angle_deg']['mean']:.3f} ± {nested['angle_deg']['se']:.3f} deg** "
+              f"(chosen: {counts} folds).", "",
+              f"Part of the noise is the table itself: joint angles printed to 0.01 deg alone "
+              f"move the marker by {rounding[0] * 1e3:.3f} mm RMS ({np.degrees(rounding[1]):.4f} "
+              f"deg); the tracker's 0.08 mm (2-3 m) adds to it.", ""]
+    return lines
 
 
 def main(argv=None) -> int:
