@@ -12,6 +12,7 @@ import numpy as np
 FTOL = 1e-10   # relative cost change
 XTOL = 1e-9    # relative step
 GTOL = 1e-10   # gradient infinity norm (scaled units)
+SKIP_XTOL = 1e-7   # relative size of a final step too small to be worth evaluating
 
 
 def _forward_jacobian(fun, z, r):
@@ -40,7 +41,8 @@ def _truncated_step(J, r, rank, lam):
 
 def lm_loop(fun, z0, lower, upper, max_iter, *, jacobian="exact", truncate_rank=None,
             marquardt=True):
-    """Levenberg–Marquardt (Nielsen's damping update), projected onto the bounds.
+    """Levenberg–Marquardt (Nielsen's damping update), projected onto the bounds: variables
+    held at a bound by their gradient are left out of the step (an active set), the rest clipped.
 
     ``marquardt`` scales the damping by diag(JᵀJ); otherwise λ·I (MATLAB ``fsolve``'s default).
     ``truncate_rank`` restricts steps to the leading singular directions (minimum-norm split).
@@ -52,34 +54,47 @@ def lm_loop(fun, z0, lower, upper, max_iter, *, jacobian="exact", truncate_rank=
     # Marquardt's λ is relative to diag(JᵀJ); plain λ·I is scaled by its largest entry.
     lam = 1e-6 if marquardt else 1e-6 * max(float(np.max(np.diag(A))), 1e-12)
     nu = 2.0
+    trusted = False
     for it in range(1, max_iter + 1):
         g = J.T @ r
-        if np.max(np.abs(g), initial=0.0) < GTOL:
-            return z, it - 1, "converged", "gradient below tolerance"
+        # variables on a bound whose gradient pushes outward stay there (the active set)
+        held = ((z <= lower) & (g > 0)) | ((z >= upper) & (g < 0))
+        if np.max(np.abs(g[~held]), initial=0.0) < GTOL:
+            return z, it - 1, "converged", "(projected) gradient below tolerance"
+        f = np.flatnonzero(~held)
+        step = np.zeros_like(z)
         if truncate_rank is not None:
-            step = _truncated_step(J, r, truncate_rank, lam)
+            step[f] = _truncated_step(J[:, f], r, truncate_rank, lam)
         else:
-            D = np.diag(np.diag(A)) if marquardt else np.eye(len(z))
+            Af = A[np.ix_(f, f)]
+            D = np.diag(np.diag(Af)) if marquardt else np.eye(len(f))
             try:
-                step = -np.linalg.solve(A + lam * D, g)
+                step[f] = -np.linalg.solve(Af + lam * D, g[f])
             except np.linalg.LinAlgError:
-                step = -np.linalg.lstsq(A + lam * D, g, rcond=None)[0]
+                step[f] = -np.linalg.lstsq(Af + lam * D, g[f], rcond=None)[0]
         z_new = np.clip(z + step, lower, upper)
         step = z_new - z
+        predicted = -(g @ step + 0.5 * step @ A @ step)
+        # Near the solution the quadratic model is trusted (last step's ρ > ½) and the step barely
+        # damped: a step below SKIP_XTOL predicting a relative decrease below FTOL is not taken.
+        if (trusted and lam <= 1e-3 and 0 <= predicted <= FTOL * max(cost, 1e-300)
+                and np.linalg.norm(step) <= SKIP_XTOL * (np.linalg.norm(z) + SKIP_XTOL)):
+            return z, it - 1, "converged", "the next step predicts a decrease below tolerance"
         r_new, J_new = _eval(fun, z_new, jacobian)
         cost_new = 0.5 * float(r_new @ r_new)
-        predicted = -(g @ step + 0.5 * step @ A @ step)
         rho = (cost - cost_new) / predicted if predicted > 0 else -1.0
         if rho > 0:
             small_step = np.linalg.norm(step) <= XTOL * (np.linalg.norm(z) + XTOL)
             small_cost = abs(cost - cost_new) <= FTOL * max(cost, 1e-300)
             z, r, J, cost = z_new, r_new, J_new, cost_new
+            trusted = rho > 0.5
             A = J.T @ J
             lam *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
             nu = 2.0
             if small_step or small_cost:
                 return z, it, "converged", "step or cost change below tolerance"
         else:
+            trusted = False
             if (np.linalg.norm(step) <= XTOL * (np.linalg.norm(z) + XTOL)
                     or abs(cost - cost_new) <= FTOL * max(cost, 1e-300)):
                 return z, it - 1, "converged", "at the numerical floor: no further decrease"
