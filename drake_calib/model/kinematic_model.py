@@ -237,12 +237,20 @@ class KinematicModel:
         if not jacobian:
             return X, None
         p_end = X[:, :3, 3] if self._scale_index is None else p_end
-        J = np.empty((N, 6, P))
-        lin = np.where(col_rot[None, :, None],
-                       np.cross(col_axis, p_end[:, None, :] - col_origin), col_axis)
-        J[:, :3, :] = np.swapaxes(lin * col_coef[..., None], 1, 2)
-        J[:, 3:, :] = np.swapaxes(np.where(col_rot[None, :, None], col_axis, 0.0)
-                                  * col_coef[..., None], 1, 2)
+        # columns: revolute ω × (p_end − o) and ω; prismatic the axis and 0 (built as (N, P, 6))
+        JT = np.zeros((N, P, 6))
+        r = np.flatnonzero(col_rot)
+        t = np.flatnonzero(~col_rot)
+        w = col_axis[:, r]
+        d = p_end[:, None, :] - col_origin[:, r]
+        JT[:, r, 0] = w[..., 1] * d[..., 2] - w[..., 2] * d[..., 1]
+        JT[:, r, 1] = w[..., 2] * d[..., 0] - w[..., 0] * d[..., 2]
+        JT[:, r, 2] = w[..., 0] * d[..., 1] - w[..., 1] * d[..., 0]
+        JT[:, r, 3:] = w
+        JT[:, t, :3] = col_axis[:, t]
+        if self.compliance_joints or self.harmonic_joints:
+            JT *= col_coef[..., None]
+        J = np.ascontiguousarray(np.swapaxes(JT, 1, 2))
         if self._scale_index is not None:
             J[:, :3, :] *= s[None, :, None]
             for a, k in enumerate(self._scale_index):
