@@ -1,21 +1,39 @@
 """Where the shipped files live: robot descriptions, set-ups and the study's data.
 
 The repository layout is ``models/`` (robots, URDF, work cell), ``setups/`` (calibration set-ups)
-and ``data/`` (the study's measurement tables) beside the ``drake_calib`` package; the project is
-installed editable (``make``), so these are found relative to the package. ``DRAKE_CALIB_ROOT``
-overrides the root.
+and ``data/`` (the study's measurement tables) beside the ``drake_calib`` package. Looked up in
+this order: ``DRAKE_CALIB_ROOT`` if set; the repository beside the package (an editable install,
+as ``make`` does); ``<prefix>/share/drake-calib`` where a wheel or ``pip install .`` puts them.
 """
 from __future__ import annotations
 
 import os
+import sys
+import sysconfig
 from pathlib import Path
 
 from drake_calib.errors import InputError
 
 
+def _candidate_roots() -> list[Path]:
+    roots = [Path(__file__).resolve().parents[1]]
+    for prefix in (sys.prefix, sysconfig.get_config_var("userbase") or ""):
+        if prefix:
+            roots.append(Path(prefix) / "share" / "drake-calib")
+    return roots
+
+
 def project_root() -> Path:
     env = os.environ.get("DRAKE_CALIB_ROOT")
-    return Path(env) if env else Path(__file__).resolve().parents[1]
+    if env:
+        return Path(env)
+    roots = _candidate_roots()
+    for root in roots:
+        if (root / "models" / "robots").is_dir() and (root / "setups").is_dir():
+            return root
+    raise InputError("the shipped models/, setups/ and data/ were not found in "
+                     + ", ".join(str(r) for r in roots)
+                     + "; reinstall drake-calib or set DRAKE_CALIB_ROOT")
 
 
 def models_dir() -> Path:
