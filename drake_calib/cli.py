@@ -61,6 +61,8 @@ def cmd_calibrate(args) -> int:
     cal = calibrate(setup, meas, base_method=args.base)
     res = cal.result
     _progress(res.summary(cal.model.parameters.names).replace("\n", "\n[drake-calib] "))
+    for w in res.identifiability.confounding({p.name: p.group for p in cal.model.parameters.params}):
+        _progress(f"warning: {w}")
     if not res.success and not args.allow_unconverged:
         raise CalibrationError(f"{args.measurements}: identification {res.status}: {res.message}"
                                " (nothing written; --allow-unconverged writes it anyway)")
@@ -99,10 +101,13 @@ def cmd_identifiability(args) -> int:
     problem = make_problem(setup, model, meas)
     _, J = problem.weighted(model.zero())
     ident = analyze(J[: 6 * len(meas)], model.parameters.names, problem.free)
+    warnings = ident.confounding({p.name: p.group for p in model.parameters.params})
     if args.json:
-        print(json.dumps(ident.to_dict()))
+        print(json.dumps({**ident.to_dict(), "warnings": warnings}))
     else:
         print(ident.summary())
+        for w in warnings:
+            print(f"warning: {w}")
     return 0
 
 
@@ -231,6 +236,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     i = sub.add_parser("identifiability", help="rank, dependent combinations, observability")
     setup_args(i)
+    i.add_argument("--model", help="a candidate model (see `crossval`) instead of the set-up's terms")
     i.add_argument("--json", action="store_true")
     i.set_defaults(func=cmd_identifiability)
 

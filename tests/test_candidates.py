@@ -115,3 +115,26 @@ def test_nested_cross_validation_on_geometric_data(paper_sim):
     cv, _ = cross_validate_candidate(setup, sim, "geometric", k=3)
     assert np.isclose(out["position_mm"]["mean"], cv.position_mm.mean(), rtol=1e-6)
     assert np.isclose(out["angle_deg"]["mean"], cv.angle_deg.mean(), rtol=1e-6)
+
+
+def _compliance_warnings(model, q):
+    from drake_calib.estimation.identifiability import analyze
+    problem = CalibrationProblem(model, q, model.poses(q))
+    _, J = problem.weighted(model.zero())
+    ident = analyze(J, model.parameters.names, problem.free)
+    return ident.confounding({p.name: p.group for p in model.parameters.params})
+
+
+def test_identifiability_says_when_a_compliance_is_confounded(models, paper_exp):
+    _, compliant = models
+    spread = random_configurations(compliant, 40, np.random.default_rng(4))
+    assert _compliance_warnings(compliant, spread) == []
+    # the study's 30 poses: the elbow and shoulder compliances trade against theta3 / theta2
+    from drake_calib.pipeline import base_pose, nominal_model
+    setup, meas = paper_exp
+    s = apply_candidate(copy.deepcopy(setup), "compliance-23")
+    model = nominal_model(s)
+    model = model.replace(X_MB=base_pose(s, model, meas)[0])
+    warnings = _compliance_warnings(model, meas.q)
+    assert any(w.startswith("c2 is confounded with theta2") for w in warnings), warnings
+    assert any(w.startswith("c3 is confounded with theta3") for w in warnings), warnings

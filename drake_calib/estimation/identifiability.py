@@ -74,6 +74,38 @@ class Identifiability:
     def num_free(self) -> int:
         return int(self.free.sum())
 
+    def strong_correlations(self, threshold: float = 0.9) -> list[tuple[str, str, float]]:
+        """Pairs of the identifiable subset with |ρ| ≥ ``threshold``, strongest first."""
+        C = self.correlations
+        names = [n for n, b in zip(self.names, self.identifiable) if b]
+        i, j = np.triu_indices(len(names), 1)
+        keep = np.abs(C[i, j]) >= threshold
+        pairs = [(names[a], names[b], float(C[a, b])) for a, b in zip(i[keep], j[keep])]
+        return sorted(pairs, key=lambda t: -abs(t[2]))
+
+    def confounding(self, groups: dict, threshold: float = 0.9) -> list[str]:
+        """Warnings for the terms outside the geometric groups (``groups``: name → group): a term
+        left out of the identifiable subset, or one whose estimate trades against another
+        parameter's (|ρ| ≥ ``threshold``) on these poses."""
+        geometric = {"base", "dh", "marker"}
+        out = []
+        for k, name in enumerate(self.names):
+            if groups.get(name, "dh") in geometric or not self.free[k]:
+                continue
+            if not self.identifiable[k]:
+                out.append(f"{name} is not identifiable on these poses: it acts like a combination "
+                           f"of the other parameters")
+                continue
+            partners = [(b if a == name else a, r) for a, b, r in self.strong_correlations(threshold)
+                        if name in (a, b)]
+            if partners:
+                other, r = partners[0]
+                out.append(f"{name} is confounded with {other} on these poses (correlation "
+                           f"{r:+.3f}): their estimates trade against each other; poses that "
+                           f"spread the joint angles (and so the gravity torques) further would "
+                           f"separate them")
+        return out
+
     def summary(self) -> str:
         lines = [f"rank {self.rank} of {self.num_free} free parameters; condition number of the "
                  f"identifiable directions {self.condition_number:.4g}",
@@ -82,6 +114,10 @@ class Identifiability:
         lines.append("identifiable sums of dependent groups: "
                      + (", ".join(format_combination(c) for c in self.group_sums) or "none"))
         lines.append("observability: " + ", ".join(f"{k} {v:.4g}" for k, v in self.observability.items()))
+        strong = self.strong_correlations()
+        lines.append(f"strongly correlated pairs (|ρ| ≥ 0.9) of the identifiable subset: {len(strong)}"
+                     + "".join(f"\n  {a} ~ {b}: {r:+.3f}" for a, b, r in strong[:10])
+                     + ("\n  …" if len(strong) > 10 else ""))
         return "\n".join(lines)
 
     def to_dict(self) -> dict:
@@ -91,7 +127,9 @@ class Identifiability:
                 "dependent_combinations": [format_combination(c) for c in self.null_combinations],
                 "identifiable_sums": [format_combination(c) for c in self.group_sums],
                 "identifiable_subset": [n for n, b in zip(self.names, self.identifiable) if b],
-                "observability": self.observability}
+                "observability": self.observability,
+                "strong_correlations": [{"a": a, "b": b, "rho": r}
+                                        for a, b, r in self.strong_correlations()]}
 
 
 def format_combination(combo: dict) -> str:
