@@ -18,8 +18,9 @@ compliance-23+hayati  both
 ``select_model`` picks the simplest candidate (fewest parameters; among equally simple ones the
 lowest held-out error) whose held-out position error beats the geometric model's by more than two
 paired standard errors — on the calibration data alone. The held-out error of the model chosen
-this way is optimistic (the choice looked at those same errors); ``nested_cross_validate`` measures
-the whole procedure — selection and fit — on poses neither of them saw.
+this way is optimistic: the choice looked at those same errors, and every extra candidate tested
+at z > 2 adds a chance of a spurious pick. ``nested_cross_validate`` measures the whole
+procedure — selection and fit — on poses neither of them saw, and so accounts for both.
 """
 from __future__ import annotations
 
@@ -31,7 +32,7 @@ from drake_calib.errors import InputError
 from drake_calib.estimation.crossval import CrossValidation, cross_validate, fold_indices, paired_gain
 from drake_calib.estimation.noise_floor import noise_floor
 from drake_calib.io.measurements import Measurements
-from drake_calib.io.setup import Setup
+from drake_calib.io.setup import Setup, base_from_measurements
 from drake_calib.model.poses import pose_residual
 from drake_calib.pipeline import base_pose, calibrate, make_problem, nominal_model
 
@@ -61,15 +62,27 @@ def apply_candidate(setup: Setup, name: str) -> Setup:
     return setup
 
 
+def _fold_setup(setup: Setup, train: Measurements) -> Setup:
+    """The set-up for one fold: a single-pose base (the study's Eq. 8) whose pose is held out
+    uses the fold's first training pose instead — Eq. 8 needs one measurement, any one."""
+    fm = base_from_measurements(setup)
+    if fm is None or fm.method != "single_pose" or fm.pose in train.pose_ids:
+        return setup
+    s = copy.deepcopy(setup)
+    base_from_measurements(s).pose = int(train.pose_ids[0])
+    return s
+
+
 def _prepare(setup: Setup, meas_all: Measurements):
     """Per-fold problem builder: refit X_MB on the training poses when the set-up fits it."""
     def prepare(sub_problem, train_indices):
         if setup.base is not None and setup.base.from_measurements is None:
             return sub_problem
         train = meas_all.subset(train_indices)
+        s = _fold_setup(setup, train)
         model = sub_problem.model.replace(X_MB=np.eye(4))
-        model = model.replace(X_MB=base_pose(setup, model, train)[0])
-        return make_problem(setup, model, train)
+        model = model.replace(X_MB=base_pose(s, model, train)[0])
+        return make_problem(s, model, train)
     return prepare
 
 
@@ -83,14 +96,16 @@ def cross_validate_candidate(setup: Setup, meas: Measurements, name: str, k=None
     return cv, model.num_parameters
 
 
-def _fit_summary(cal) -> dict:
-    """The fit on all poses: residual RMS, identified directions, condition, the noise floor."""
+def _fit_summary(cal, meas: Measurements) -> dict:
+    """The fit on all poses: residual RMS, identified directions, condition, the noise floor
+    (from the position / geodesic rotation residuals, the error kind cross-validation reports,
+    whatever residual the fit used)."""
     res = cal.result
+    r = pose_residual(cal.model.poses(meas.q, cal.e), meas.X_MR)[res.accepted]
     return {"status": res.status, "rms_position_mm": res.rms_position_mm,
             "rms_angle_deg": res.rms_angle_deg, "rank": int(res.identifiability.rank),
             "condition_number": float(res.identifiability.condition_number),
-            "noise_floor": noise_floor(res.residuals[res.accepted],
-                                       int(res.identified.sum())).to_dict()}
+            "noise_floor": noise_floor(r, int(res.identifiability.rank)).to_dict()}
 
 
 def compare_candidates(setup: Setup, meas: Measurements, *, k=None, candidates=None,
@@ -111,7 +126,8 @@ def compare_candidates(setup: Setup, meas: Measurements, *, k=None, candidates=N
         cvs[n] = cv
         entry = {"name": n, "parameters": P, **cv.to_dict()}
         if calibration_fit:
-            entry["calibration"] = _fit_summary(calibrate(apply_candidate(copy.deepcopy(setup), n), meas))
+            entry["calibration"] = _fit_summary(
+                calibrate(apply_candidate(copy.deepcopy(setup), n), meas), meas)
         results.append(entry)
     for entry in results:
         if entry["name"] != "geometric":
@@ -137,7 +153,7 @@ def choose(results: list[dict]) -> tuple[str, str]:
 
 def select_model(setup: Setup, meas: Measurements, *, k=None, progress=None) -> dict:
     """Compare the candidates and switch the set-up to the chosen one (in place)."""
-    out = compare_candidates(setup, meas, k=k, progress=progress)
+    out = compare_candidates(setup, meas, k=k, progress=progress, calibration_fit=False)
     apply_candidate(setup, out["chosen"])
     return out
 
@@ -152,15 +168,17 @@ def nested_cross_validate(setup: Setup, meas: Measurements, *, k=None, inner_k=1
     result is what a user should expect on poses the calibration never saw, selection included."""
     n = len(meas)
     pos, ang = np.full(n, np.nan), np.full(n, np.nan)
-    chosen, converged = [], 0
+    chosen, inner_schemes, converged = [], set(), 0
     folds = fold_indices(n, k, seed)
     for i, held in enumerate(folds):
         if progress:
             progress(f"nested cross-validation: outer fold {i + 1}/{len(folds)} …")
         train = meas.subset(np.setdiff1d(np.arange(n), held))
-        inner = compare_candidates(setup, train, k=inner_k if inner_k < len(train) else None,
+        s = _fold_setup(setup, train)
+        inner = compare_candidates(s, train, k=inner_k if inner_k < len(train) else None,
                                    candidates=candidates, seed=seed, calibration_fit=False)
-        cal = calibrate(apply_candidate(copy.deepcopy(setup), inner["chosen"]), train)
+        inner_schemes.add(inner["scheme"])
+        cal = calibrate(apply_candidate(copy.deepcopy(s), inner["chosen"]), train)
         converged += cal.result.status == "converged"
         r = pose_residual(cal.model.poses(meas.q[held], cal.e), meas.X_MR[held])
         pos[held] = np.linalg.norm(r[:, :3], axis=1) * 1e3
@@ -169,6 +187,6 @@ def nested_cross_validate(setup: Setup, meas: Measurements, *, k=None, inner_k=1
     cv = CrossValidation(folds=len(folds), position_mm=pos, angle_deg=ang, converged=converged)
     names, counts = np.unique(chosen, return_counts=True)
     return {"scheme": "leave-one-out" if k is None or k >= n else f"{k}-fold",
-            "inner_scheme": f"{inner_k}-fold" if inner_k < n - 1 else "leave-one-out",
+            "inner_scheme": " / ".join(sorted(inner_schemes)),
             **cv.to_dict(), "chosen_per_fold": chosen,
             "chosen_counts": {str(a): int(b) for a, b in zip(names, counts)}}

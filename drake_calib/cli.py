@@ -40,7 +40,7 @@ def _apply_overrides(setup, args):
         if v:
             setattr(est, field, v)
     model = getattr(args, "model", None)
-    if model and model not in ("geometric", "auto"):
+    if model and model != "auto":          # a candidate name replaces the set-up's terms
         from drake_calib.candidates import apply_candidate
         apply_candidate(setup, model)
     return setup
@@ -94,6 +94,8 @@ def cmd_identifiability(args) -> int:
     from drake_calib.estimation.identifiability import analyze
     from drake_calib.pipeline import base_pose, make_problem, nominal_model
 
+    if args.model == "auto":
+        raise InputError("identifiability --model auto: name a candidate (see `crossval`)")
     setup, meas = _load(args)
     setup = _apply_overrides(setup, args)
     model = nominal_model(setup)
@@ -117,6 +119,10 @@ def cmd_crossval(args) -> int:
     setup, meas = _load(args)
     setup = _apply_overrides(setup, args)
     names = args.candidates.split(",") if args.candidates else None
+    if args.k is not None and args.k < 2:
+        raise InputError(f"--k {args.k}: k-fold needs at least 2 folds (omit --k for leave-one-out)")
+    if args.inner_k is not None and not args.nested:
+        raise InputError("--inner-k is the selection inside nested folds: give --nested too")
     if args.inner_k is not None and args.inner_k < 2:
         raise InputError(f"--inner-k {args.inner_k}: needs at least 2 folds")
     out = compare_candidates(setup, meas, k=args.k, candidates=names, progress=_progress)
@@ -137,8 +143,9 @@ def cmd_crossval(args) -> int:
               f"{c['position_mm']['se']:8.4f}{c['angle_deg']['mean']:10.4f}{gain:>23s}"
               f"{nf['position_mm']:10.4f}{nf['angle_deg']:10.4f}")
     print(f"chosen: {out['chosen']} ({out['reason']})")
-    print("floor: the held-out error the measurement noise alone causes (estimated from the "
-          "model's residuals on all poses); no model predicts a noisy pose better than that")
+    print("floor: the held-out error the measurement noise alone causes, estimated from the "
+          "model's residuals on all poses (systematic error a model leaves counts as noise, so "
+          "the most flexible model's floor is the best estimate)")
     if args.nested:
         n = out["nested"]
         counts = ", ".join(f"{k} ×{v}" for k, v in n["chosen_counts"].items())
@@ -219,8 +226,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("-o", "--output", required=True, help="model file to write (YAML)")
     c.add_argument("--base", choices=["given", "single_pose", "fit"],
                    help="how to get the nominal base pose X_MB (default: as the set-up says)")
-    c.add_argument("--model", default="geometric",
-                   help="geometric | auto (chosen by cross-validation) | a candidate name "
+    c.add_argument("--model", default=None,
+                   help="default: the set-up's terms; geometric | auto (chosen by "
+                        "cross-validation) | a candidate name "
                         "(see `crossval`)")
     c.add_argument("--allow-unconverged", action="store_true",
                    help="write the model file even if the identification did not converge")

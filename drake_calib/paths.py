@@ -29,7 +29,7 @@ def project_root() -> Path:
         return Path(env)
     roots = _candidate_roots()
     for root in roots:
-        if (root / "models" / "robots").is_dir() and (root / "setups").is_dir():
+        if all((root / d).is_dir() for d in ("models/robots", "setups", "data")):
             return root
     raise InputError("the shipped models/, setups/ and data/ were not found in "
                      + ", ".join(str(r) for r in roots)

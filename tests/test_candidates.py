@@ -138,3 +138,41 @@ def test_identifiability_says_when_a_compliance_is_confounded(models, paper_exp)
     warnings = _compliance_warnings(model, meas.q)
     assert any(w.startswith("c2 is confounded with theta2") for w in warnings), warnings
     assert any(w.startswith("c3 is confounded with theta3") for w in warnings), warnings
+
+
+def test_identifiability_says_the_uniform_tracker_scale_is_not_identifiable(paper_exp):
+    from drake_calib.pipeline import base_pose, nominal_model
+    setup, meas = paper_exp
+    s = apply_candidate(copy.deepcopy(setup), "tracker-scale")
+    model = nominal_model(s)
+    model = model.replace(X_MB=base_pose(s, model, meas)[0])
+    warnings = _compliance_warnings(model, meas.q)
+    assert any(w.startswith("scale_x, scale_y, scale_z not identifiable") for w in warnings), warnings
+
+
+def test_nested_folds_never_see_the_held_out_poses(paper_exp, monkeypatch):
+    """Every base fit and identification inside an outer fold uses training poses only, and a
+    single-pose base whose pose is held out falls back to a training pose."""
+    import drake_calib.candidates as cand
+    import drake_calib.pipeline as pipeline
+    from drake_calib.candidates import nested_cross_validate
+    from drake_calib.io.setup import FromMeasurements, PoseSpec
+    setup, meas = paper_exp
+    setup = copy.deepcopy(setup)
+    setup.base = PoseSpec(from_measurements=FromMeasurements(method="single_pose", pose=1))
+    current, calls = [set()], []
+    original_base, original_compare = pipeline.base_pose, cand.compare_candidates
+
+    def compare(s, train, **kw):      # nested calls this once per outer fold with its training poses
+        current[0] = set(train.pose_ids.tolist())
+        return original_compare(s, train, **kw)
+
+    def spy(s, model, m, method=None):
+        calls.append(set(m.pose_ids.tolist()) <= current[0])
+        return original_base(s, model, m, method)
+    monkeypatch.setattr(cand, "compare_candidates", compare)
+    monkeypatch.setattr(pipeline, "base_pose", spy)
+    monkeypatch.setattr(cand, "base_pose", spy)
+    out = nested_cross_validate(setup, meas, k=3, inner_k=3, candidates=["geometric", "compliance-3"])
+    assert out["converged_folds"] == 3 and np.isfinite(out["position_mm"]["mean"])
+    assert len(calls) > 3 * 2 and all(calls)

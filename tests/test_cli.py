@@ -200,3 +200,29 @@ def test_crossval_refuses_one_inner_fold(capsys):
     code, _, err = run(capsys, "crossval", SIM, "--setup", "paper-simulation", "--nested",
                        "--inner-k", "1")
     assert code == 2 and "--inner-k 1" in err
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--k", "1"], "--k 1"),
+    (["--inner-k", "3"], "give --nested too"),
+])
+def test_crossval_refuses_bad_fold_counts(capsys, argv, message):
+    code, _, err = run(capsys, "crossval", SIM, "--setup", "paper-simulation", *argv)
+    assert code == 2 and message in err
+
+
+def test_identifiability_model_replaces_the_setup_terms(capsys, tmp_path):
+    from drake_calib.paths import setups_dir
+    text = (setups_dir() / "paper-experiment.yaml").read_text()
+    setup = tmp_path / "compliant.yaml"
+    setup.write_text(text.replace("  rotation_residual: log", "  rotation_residual: log\n"
+                                  "  compliance_joints: [2, 3]"))
+    free = {}
+    for model in (None, "geometric"):
+        extra = ["--model", model] if model else []
+        code, out, _ = run(capsys, "identifiability", EXP, "--setup", str(setup), "--json", *extra)
+        assert code == 0
+        free[model] = json.loads(out)["free"]
+    assert free == {None: 38, "geometric": 36}
+    code, _, err = run(capsys, "identifiability", EXP, "--setup", str(setup), "--model", "auto")
+    assert code == 2 and "--model auto" in err

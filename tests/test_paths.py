@@ -28,6 +28,7 @@ def test_installed_share_directory_is_used_when_the_repository_is_absent(tmp_pat
     share = tmp_path / "share" / "drake-calib"
     (share / "models" / "robots").mkdir(parents=True)
     (share / "setups").mkdir()
+    (share / "data").mkdir()
     monkeypatch.delenv("DRAKE_CALIB_ROOT", raising=False)
     monkeypatch.setattr(paths, "_candidate_roots", lambda: [tmp_path / "no-repo", share])
     assert paths.project_root() == share

@@ -84,26 +84,32 @@ class Identifiability:
         return sorted(pairs, key=lambda t: -abs(t[2]))
 
     def confounding(self, groups: dict, threshold: float = 0.9) -> list[str]:
-        """Warnings for the terms outside the geometric groups (``groups``: name → group): a term
-        left out of the identifiable subset, or one whose estimate trades against another
-        parameter's (|ρ| ≥ ``threshold``) on these poses."""
+        """Warnings for the terms outside the geometric groups (``groups``: name → group): terms
+        in a dependent combination (together they act like no change at all), or a term whose
+        estimate trades against another parameter's (|ρ| ≥ ``threshold``) on these poses."""
         geometric = {"base", "dh", "marker"}
-        out = []
-        for k, name in enumerate(self.names):
-            if groups.get(name, "dh") in geometric or not self.free[k]:
-                continue
-            if not self.identifiable[k]:
-                out.append(f"{name} is not identifiable on these poses: it acts like a combination "
-                           f"of the other parameters")
-                continue
-            partners = [(b if a == name else a, r) for a, b, r in self.strong_correlations(threshold)
-                        if name in (a, b)]
-            if partners:
+        remedy = {"compliance": "poses that spread the gravity torques further would separate them",
+                  "harmonic": "poses that spread the joint over more of its turn would separate them",
+                  "scale": "only an independently known length (a calibrated artefact) fixes it"}
+        extra = [n for k, n in enumerate(self.names)
+                 if self.free[k] and groups.get(n, "dh") not in geometric]
+        out, reported = [], set()
+        for combo in self.null_combinations:
+            names = [n for n in extra if n in combo]
+            if names:
+                reported.update(names)
+                how = remedy.get(groups[names[0]], "more varied poses may separate them")
+                out.append(f"{', '.join(names)} not identifiable on these poses: "
+                           f"{format_combination(combo)} changes no prediction (only its "
+                           f"complement is estimated; {how})")
+        strong = self.strong_correlations(threshold)
+        for name in extra:
+            partners = [(b if a == name else a, r) for a, b, r in strong if name in (a, b)]
+            if name not in reported and partners:
                 other, r = partners[0]
+                how = remedy.get(groups[name], "more varied poses may separate them")
                 out.append(f"{name} is confounded with {other} on these poses (correlation "
-                           f"{r:+.3f}): their estimates trade against each other; poses that "
-                           f"spread the joint angles (and so the gravity torques) further would "
-                           f"separate them")
+                           f"{r:+.3f}): their estimates trade against each other; {how}")
         return out
 
     def summary(self) -> str:

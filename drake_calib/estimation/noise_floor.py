@@ -1,11 +1,13 @@
 """How low a held-out error can go on given data: the measurement-noise floor.
 
-A held-out pose's error is its own measurement noise ε plus the model's prediction error δ. With δ
-zero-mean and independent of ε, Jensen's inequality gives E‖ε + δ‖ ≥ E‖ε‖: no model, however
-good, predicts a noisy measurement better than the noise allows. ``noise_floor`` estimates ε's
+A held-out pose's error is its own measurement noise ε plus the model's prediction error δ, and δ
+(fitted without that pose) is independent of ε. For any fixed δ and symmetric ε the triangle
+inequality gives ‖ε + δ‖ + ‖δ − ε‖ ≥ 2‖ε‖, so E‖ε + δ‖ ≥ E‖ε‖: no model, however good, predicts
+a noisy measurement better on average than the noise allows. ``noise_floor`` estimates ε's
 covariance from the calibration residuals, corrected for the r identified parameters
 (× 6N / (6N − r)), and returns E‖ε‖ for position and rotation. Systematic error the model leaves
-is counted as noise, so the floor of the most flexible model is the most informative one.
+is counted as noise, so the floor of the most flexible model is the most informative one; from
+N poses the estimate itself is uncertain by about 1/√(2·3N) relative per axis (≈ 7 % at N = 30).
 
 E‖ε‖ for ε ~ N(0, Σ) is computed without sampling: ε = L·(ρ u) with ρ ~ χ₃ independent of the
 direction u, uniform on the sphere, so E‖ε‖ = E[ρ] · mean_u ‖L u‖ with E[ρ] = 2·√(2/π); the sphere

@@ -34,7 +34,7 @@ def _eval(fun, z, jacobian):
 
 def _truncated_step(J, r, rank, lam):
     U, s, Vt = np.linalg.svd(J, full_matrices=False)
-    k = min(rank, int(np.sum(s > 0)))
+    k = min(rank, int(np.sum(s > 1e-5 * s[0]))) if s.size and s[0] > 0 else 0
     U, s, Vt = U[:, :k], s[:k], Vt[:k]
     return -Vt.T @ ((s / (s**2 + lam)) * (U.T @ r))
 
@@ -77,7 +77,8 @@ def lm_loop(fun, z0, lower, upper, max_iter, *, jacobian="exact", truncate_rank=
         predicted = -(g @ step + 0.5 * step @ A @ step)
         # Near the solution the quadratic model is trusted (last step's ρ > ½) and the step barely
         # damped: a step below SKIP_XTOL predicting a relative decrease below FTOL is not taken.
-        if (trusted and lam <= 1e-3 and 0 <= predicted <= FTOL * max(cost, 1e-300)
+        lam_rel = lam if marquardt else lam / max(float(np.max(np.diag(A))), 1e-300)
+        if (trusted and lam_rel <= 1e-3 and 0 <= predicted <= FTOL * max(cost, 1e-300)
                 and np.linalg.norm(step) <= SKIP_XTOL * (np.linalg.norm(z) + SKIP_XTOL)):
             return z, it - 1, "converged", "the next step predicts a decrease below tolerance"
         r_new, J_new = _eval(fun, z_new, jacobian)

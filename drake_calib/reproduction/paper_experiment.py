@@ -147,7 +147,7 @@ def candidate_section(setup, meas, result: dict, *, quick: bool, say) -> list[st
               f"{cmp['reason']}.", "",
               "rank/cond: identified directions and condition number of the column-normalised "
               "Jacobian. floor: E‖ε‖ of the measurement noise estimated from that model's "
-              "residuals on all poses — what a held-out pose's error cannot go below, whatever "
+              "residuals on all poses — what a held-out pose's error cannot go below on average, whatever "
               "the model.", "",
               f"The chosen model's cross-validated error is optimistic: the choice looked at it. "
               f"Nested ({nested['scheme']} outside, selection by {nested['inner_scheme']} inside "
