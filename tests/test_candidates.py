@@ -117,7 +117,17 @@ def test_nested_cross_validation_on_geometric_data(paper_sim):
     assert np.isclose(out["angle_deg"]["mean"], cv.angle_deg.mean(), rtol=1e-6)
 
 
-def _compliance_warnings(model, q):
+def _study_warnings(paper_exp, name):
+    """Identifiability warnings for candidate ``name`` on the study's experiment poses."""
+    from drake_calib.pipeline import base_pose, nominal_model
+    setup, meas = paper_exp
+    s = apply_candidate(copy.deepcopy(setup), name)
+    model = nominal_model(s)
+    model = model.replace(X_MB=base_pose(s, model, meas)[0])
+    return _warnings(model, meas.q)
+
+
+def _warnings(model, q):
     from drake_calib.estimation.identifiability import analyze
     problem = CalibrationProblem(model, q, model.poses(q))
     _, J = problem.weighted(model.zero())
@@ -128,25 +138,15 @@ def _compliance_warnings(model, q):
 def test_identifiability_says_when_a_compliance_is_confounded(models, paper_exp):
     _, compliant = models
     spread = random_configurations(compliant, 40, np.random.default_rng(4))
-    assert _compliance_warnings(compliant, spread) == []
+    assert _warnings(compliant, spread) == []
     # the study's 30 poses: the elbow and shoulder compliances trade against theta3 / theta2
-    from drake_calib.pipeline import base_pose, nominal_model
-    setup, meas = paper_exp
-    s = apply_candidate(copy.deepcopy(setup), "compliance-23")
-    model = nominal_model(s)
-    model = model.replace(X_MB=base_pose(s, model, meas)[0])
-    warnings = _compliance_warnings(model, meas.q)
+    warnings = _study_warnings(paper_exp, "compliance-23")
     assert any(w.startswith("c2 is confounded with theta2") for w in warnings), warnings
     assert any(w.startswith("c3 is confounded with theta3") for w in warnings), warnings
 
 
 def test_identifiability_says_the_uniform_tracker_scale_is_not_identifiable(paper_exp):
-    from drake_calib.pipeline import base_pose, nominal_model
-    setup, meas = paper_exp
-    s = apply_candidate(copy.deepcopy(setup), "tracker-scale")
-    model = nominal_model(s)
-    model = model.replace(X_MB=base_pose(s, model, meas)[0])
-    warnings = _compliance_warnings(model, meas.q)
+    warnings = _study_warnings(paper_exp, "tracker-scale")
     assert any(w.startswith("scale_x, scale_y, scale_z not identifiable") for w in warnings), warnings
 
 
