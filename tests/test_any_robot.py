@@ -167,7 +167,8 @@ def test_compensation_for_a_redundant_arm_stays_near_the_current_joints():
 def test_dh_and_urdf_descriptions_calibrate_alike():
     """The UR10 as a DH table and as the URDF generated from it: identical nominal predictions
     (1e-12 m), and after calibrating both on noise-free data of a DH-perturbed robot the same
-    predictions on unseen poses, to the solvers' tolerance (1e-8 m)."""
+    predictions on unseen poses, to the solvers' tolerance (1e-7 m: LM skips a last step below
+    1e-7 relative, steps.SKIP_XTOL; a run here measured 1.3e-8 m)."""
     from drake_calib.estimation.problem import CalibrationProblem
     from drake_calib.estimation.solvers import identify
     dh = build_model(ModelSpec("ur10"), X_MB=X_MB, tool=Marker(X_ER))
@@ -179,7 +180,7 @@ def test_dh_and_urdf_descriptions_calibrate_alike():
     e_true = dh.parameters.from_display(rng.choice([-0.3, 0.3], dh.num_parameters))
     X = dh.poses(q, e_true)
     pred = [m.poses(q_unseen, identify(CalibrationProblem(m, q, X)).e) for m in (dh, urdf)]
-    assert np.abs(pred[0][:, :3, 3] - pred[1][:, :3, 3]).max() < 1e-8
+    assert np.abs(pred[0][:, :3, 3] - pred[1][:, :3, 3]).max() < 1e-7
 
 
 def test_missing_meshes_warn_once_and_calibrate(tmp_path, capsys):
