@@ -471,6 +471,6 @@ def test_ctrl_c_exits_130_with_one_line(tmp_path):
     time.sleep(0.3)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130
+    assert proc.returncode == 130, err[-2000:]      # what swallowed the interrupt, if one did
     assert "Traceback" not in err
     assert err.strip().splitlines()[-1] == "drake-calib: interrupted (Ctrl-C)"
