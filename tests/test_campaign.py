@@ -177,3 +177,26 @@ def test_script_writes_a_csv_that_reads_back(campaign, tmp_path, capsys):
                         "marker: {translation_mm: [0, 0, 100]}\n", defaults=Scenario())
     assert s.tracker.position_mm == [2600, 0, 900] and s.tracker.rate_hz == 40.0
     assert s.marker.translation_mm == [0, 0, 100] and s.num_configurations == 30
+
+
+def test_a_tracker_on_the_ceiling_looking_straight_down_has_a_proper_frame():
+    """Looking straight down, "image x horizontal" does not fix x: the frame is still a proper
+    rotation with +z down, image x along world +x, and a point straight below the tracker lies on
+    its optical axis at the right depth; position = look_at is one clear error."""
+    from drake_calib.errors import InputError
+    from drake_calib.systems.campaign import TrackerSpec
+    spec = TrackerSpec(position_mm=[300.0, -200.0, 3500.0], look_at_mm=[300.0, -200.0, 0.0])
+    X_WM = spec.X_WM()
+    R = X_WM[:3, :3]
+    np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
+    assert np.linalg.det(R) == pytest.approx(1.0)
+    np.testing.assert_allclose(R[:, 2], [0.0, 0.0, -1.0], atol=1e-12)
+    np.testing.assert_allclose(R[:, 0], [1.0, 0.0, 0.0], atol=1e-12)
+    p_W = np.array([0.3, -0.2, 1.0])                        # 2.5 m below the cameras
+    np.testing.assert_allclose(R.T @ (p_W - X_WM[:3, 3]), [0.0, 0.0, 2.5], atol=1e-12)
+    spec.config()                                            # builds without NaN
+    assert np.isfinite(spec.config().X_WM).all()
+    tilted = TrackerSpec(position_mm=[2500.0, 0.0, 1000.0], look_at_mm=[0.0, 0.0, 500.0]).X_WM()
+    assert abs(tilted[2, 0]) < 1e-12                        # the usual case: image x horizontal
+    with pytest.raises(InputError, match="coincide"):
+        TrackerSpec(position_mm=[1.0, 2.0, 3.0], look_at_mm=[1.0, 2.0, 3.0]).X_WM()

@@ -122,10 +122,18 @@ class TrackerSpec:
     laser: LaserSpec = dataclasses.field(default_factory=LaserSpec)
 
     def X_WM(self) -> np.ndarray:
-        """The tracker frame M in the world: at ``position_mm``, +z towards ``look_at_mm``."""
+        """The tracker frame M in the world: at ``position_mm``, +z towards ``look_at_mm``; image
+        x horizontal (image y pointing down). Looking straight down or up (within 0.06°), where
+        "horizontal" does not fix x, image x is world +x projected onto the image plane."""
         p, target = np.array(self.position_mm) * 1e-3, np.array(self.look_at_mm) * 1e-3
-        z = (target - p) / np.linalg.norm(target - p)
-        x = np.cross(z, [0.0, 0.0, 1.0])          # image x horizontal, image y pointing down
+        distance = np.linalg.norm(target - p)
+        if not distance > 1e-6:
+            raise InputError(f"tracker: position_mm {list(self.position_mm)} and look_at_mm "
+                             f"{list(self.look_at_mm)} coincide: the viewing direction is undefined")
+        z = (target - p) / distance
+        x = np.cross(z, [0.0, 0.0, 1.0])
+        if np.linalg.norm(x) < 1e-3:              # vertical line of sight
+            x = np.array([1.0, 0.0, 0.0]) - z[0] * z
         x /= np.linalg.norm(x)
         return make_pose(np.column_stack([x, np.cross(z, x), z]), p)
 
