@@ -176,3 +176,14 @@ def test_a_seven_joint_arm_by_damped_least_squares():
     for tk, xk in zip(t, x):
         assert np.linalg.norm(model.poses(xk[:7])[0][:3, 3] - path.evaluate(tk)[0][:3, 3]) <= 1e-9
     assert np.abs(x[-1, :7] - q0).max() < 0.01          # redundant: stays near the start
+
+
+def test_an_unreachable_first_command_is_one_input_error_before_simulating(calibrated):
+    """The path's first pose out of reach (3 m from a 1.3 m-reach UR10) is the user's input:
+    an InputError naming the pose in mm, raised while the diagram is built, not a crash later."""
+    from drake_calib.errors import InputError
+    model, e = calibrated
+    X = model.poses(Q_HOME, e)[0].copy()
+    X[:3, 3] += [3.0, 0.0, 0.0]
+    with pytest.raises(InputError, match=r"first commanded pose \(at \[.*\] mm\) is not reachable"):
+        ModelIK(model, e, q0=Q_HOME).initial_positions(X)

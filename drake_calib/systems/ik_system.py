@@ -321,10 +321,13 @@ class ModelIK(LeafSystem):
 
     def initial_positions(self, X_MR) -> np.ndarray:
         """The joints the first step will output for the command ``X_MR`` (4×4): ``solve_ik``
-        from ``q0``. Start the robot there. ValueError if it does not converge."""
+        from ``q0``. Start the robot there. :class:`InputError` (a ValueError) if it does not
+        converge: the first commanded pose is the user's, and it cannot be reached on this model."""
         q, info = self._global(np.asarray(X_MR, float), self._q0)
         if not info.converged:
-            raise ValueError(f"ModelIK: the initial command is not reachable: {info.message}")
+            p_mm = np.round(np.asarray(X_MR, float)[:3, 3] * 1e3, 1).tolist()
+            raise InputError(f"ModelIK: the first commanded pose (at {p_mm} mm) is not reachable "
+                             f"on the model from q0 within the joint limits: {info.message}")
         return q
 
     def set_initial_positions(self, context, q) -> None:
