@@ -10,16 +10,16 @@ import pytest
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 
-from drake_calib.cli import main
 from drake_calib.estimation.result import predicted_pose_std
 from drake_calib.io.measurements import Measurements, write_measurements
 from drake_calib.io.model_file import load_model
 from drake_calib.model.kinematic_model import build_model
-from drake_calib.model.poses import make_pose, pose_from_xyz_euler, pose_residual
+from drake_calib.model.poses import pose_from_xyz_euler, pose_residual
 from drake_calib.model.spec import ChainSpec, Marker, ModelSpec
 from drake_calib.model.synthetic import NoiseModel, random_configurations, simulate
 from drake_calib.paths import models_dir
 from drake_calib.tasks.compensation import compensate
+from conftest import cli
 
 ROBOTS = {"panda": ("panda_link0", "panda_link8"), "kuka_kr6r900": ("base_link", "tool0"),
           "ur10_rail": ("rail_base", "tool0")}
@@ -27,12 +27,6 @@ X_MB = pose_from_xyz_euler([1.8, 0.4, -0.3], [0.1, -0.05, 2.4])
 X_ER = pose_from_xyz_euler([0.0, 0.05, 0.1], [-np.pi / 2, 0.0, 0.0])
 NOISE = NoiseModel(position=0.02e-3, angle=np.radians(0.002), distribution="gaussian",
                    frame="marker")
-
-
-def cli(capsys, *argv):
-    code = main([str(a) for a in argv])
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 def robot_model(name):

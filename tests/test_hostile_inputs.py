@@ -16,16 +16,11 @@ from drake_calib import files
 from drake_calib.cli import main
 from drake_calib.io import measurements as measurements_module
 from drake_calib.paths import data_dir, setups_dir
+from conftest import cli
 
 EXP = data_dir() / "paper_experiment_calibration.csv"
 SIM = data_dir() / "paper_simulation_calibration.csv"
 EXP_SETUP = (setups_dir() / "paper-experiment.yaml").read_text()
-
-
-def cli(capsys, *argv):
-    code = main([str(a) for a in argv])
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 def one_line_error(code, err, *words, exit_code=2):

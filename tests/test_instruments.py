@@ -2,22 +2,21 @@
 per-axis noise (a camera's depth axis, in the tracker or the tool frame), the laser law
 σ = a + b·d — the measurement models, the CSV format, the round trips, identifiability per
 instrument, the campaign with a laser tracker and everything downstream on position data."""
-import dataclasses
 import json
 
 import numpy as np
 import pytest
 
-from drake_calib.cli import main
 from drake_calib.errors import InputError
 from drake_calib.estimation.observation import PoseObservation, PositionObservation
 from drake_calib.estimation.problem import CalibrationProblem
 from drake_calib.estimation.solvers import identify
-from drake_calib.io.measurements import Measurements, read_measurements, write_measurements
+from drake_calib.io.measurements import read_measurements, write_measurements
 from drake_calib.model.kinematic_model import build_model
 from drake_calib.model.poses import exp_so3, make_pose, pose_from_xyz_euler
 from drake_calib.model.spec import Marker, ModelSpec, Targets
 from drake_calib.model.synthetic import hidden_errors, random_configurations
+from conftest import cli
 
 X_MB = pose_from_xyz_euler([3.0, 0.5, -0.2], [0.0, 0.0, 2.5])
 SMRS = Targets(("A", "B", "C"), [[0.0, 0.0, 0.1], [0.08, 0.0, 0.06], [0.0, 0.08, 0.06]])
@@ -25,12 +24,6 @@ SMRS = Targets(("A", "B", "C"), [[0.0, 0.0, 0.1], [0.08, 0.0, 0.06], [0.0, 0.08,
 
 def model(tool=SMRS):
     return build_model(ModelSpec("ur10"), X_MB=X_MB, tool=tool)
-
-
-def cli(capsys, *argv):
-    code = main([str(a) for a in argv])
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 @pytest.mark.parametrize("obs", ["position", "pose-log", "pose-euler"])

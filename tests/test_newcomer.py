@@ -12,16 +12,11 @@ import yaml
 
 from drake_calib.cli import build_parser, main
 from drake_calib.paths import data_dir, project_root, setups_dir
+from conftest import cli
 
 EXP = data_dir() / "paper_experiment_calibration.csv"
 SIM = data_dir() / "paper_simulation_calibration.csv"
 ROOT = project_root()
-
-
-def cli(capsys, *argv):
-    code = main([str(a) for a in argv])
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 @pytest.fixture(scope="module")

@@ -15,15 +15,10 @@ import pytest
 from drake_calib import files
 from drake_calib.cli import main
 from drake_calib.paths import data_dir, setups_dir
+from conftest import cli
 
 EXP = data_dir() / "paper_experiment_calibration.csv"
 TARGETS = "target,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg\nA,700,-150,600,180,0,0\n"
-
-
-def cli(capsys, *argv):
-    code = main([str(a) for a in argv])
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 def one_line_error(code, err, *words):
