@@ -34,7 +34,7 @@ class StudyCase:
 
         self.setup = load_setup("paper-simulation")
         X_MB = pose_matrix(self.setup.base, f"{self.setup.source}: base")
-        self.model = nominal_model(self.setup).replace(X_MB=X_MB)
+        self.model = nominal_model(self.setup, X_MB=X_MB)
         P = self.model.parameters
         z = np.zeros(len(P))
         for group, value in GIVEN.items():

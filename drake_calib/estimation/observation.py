@@ -21,8 +21,9 @@ import dataclasses
 
 import numpy as np
 
-from drake_calib.model.poses import (euler_errors, euler_rate_matrix, inv_left_jacobian_so3,
-                                     matrix_to_euler, pose_residual)
+from drake_calib.model.poses import check_sequence, inv_left_jacobian_so3, wrap_angle
+from drake_calib.model.rotations_fast import (euler_from_matrix, euler_rates_from_omega,
+                                              pose_residual_fast)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -39,7 +40,7 @@ class PoseObservation:
         if self.rotation not in ("log", "euler"):
             raise ValueError(f"rotation residual must be 'log' or 'euler', got {self.rotation!r}")
         object.__setattr__(self, "X_meas", np.asarray(self.X_meas, float).reshape(-1, 4, 4))
-        angles = (matrix_to_euler(self.X_meas[:, :3, :3], self.euler)
+        angles = (euler_from_matrix(self.X_meas[:, :3, :3], check_sequence(self.euler))
                   if self.rotation == "euler" else None)
         object.__setattr__(self, "_angles", angles)
 
@@ -63,28 +64,32 @@ class PoseObservation:
     def subset(self, idx) -> "PoseObservation":
         return dataclasses.replace(self, X_meas=self.X_meas[np.asarray(idx)])
 
-    def residuals(self, model, q, e) -> np.ndarray:
-        X = model.poses(q, e)
+    def _residual(self, X):
+        """Residuals (N, 6) of predicted poses X and, for the Euler residual, their angles."""
         if self.rotation == "log":
-            return pose_residual(X, self.X_meas)
-        return euler_errors(X, self.X_meas, self.euler, meas_angles=self._angles)
+            return pose_residual_fast(X, self.X_meas), None
+        angles = euler_from_matrix(X[:, :3, :3], self.euler)
+        r = np.empty((len(X), 6))
+        r[:, :3] = X[:, :3, 3] - self.X_meas[:, :3, 3]
+        r[:, 3:] = wrap_angle(angles - self._angles)
+        return r, angles
+
+    def residuals(self, model, q, e) -> np.ndarray:
+        return self._residual(model.poses(q, e))[0]
 
     def residuals_and_jacobian(self, model, q, e):
         X, J = model.poses_and_jacobian(q, e)
+        r, angles = self._residual(X)
         if self.rotation == "log":
-            r = pose_residual(X, self.X_meas)
             J[:, 3:, :] = inv_left_jacobian_so3(r[:, 3:]) @ J[:, 3:, :]
         else:
-            angles = matrix_to_euler(X[:, :3, :3], self.euler)
-            r = euler_errors(X, self.X_meas, self.euler, pred_angles=angles,
-                             meas_angles=self._angles)
-            J[:, 3:, :] = np.linalg.inv(euler_rate_matrix(angles, self.euler)) @ J[:, 3:, :]
+            J[:, 3:, :] = euler_rates_from_omega(angles, self.euler, J[:, 3:, :])
         return r, J
 
     def errors(self, model, q, e) -> tuple[np.ndarray, np.ndarray]:
         """Per configuration: position error norm (m) and geodesic angle error (rad), whatever
         residual the fit uses (what held-out errors and reports quote)."""
-        r = pose_residual(model.poses(q, e), self.X_meas)
+        r = pose_residual_fast(model.poses(q, e), self.X_meas)
         return np.linalg.norm(r[:, :3], axis=1), np.linalg.norm(r[:, 3:], axis=1)
 
     @staticmethod

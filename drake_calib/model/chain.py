@@ -158,6 +158,7 @@ class OpChain:
         self._trunk_segs = _segments(self.trunk)
         self._branch_segs = [_segments(b) for b in self.branches]
         self._cache = None   # (e bytes, {id(run): constant product})
+        self._plan = None    # BatchPlan, made on the first batched evaluation
         self.features_used = sorted({f for op in self.ops() for _, f in op.params} - {ONE})
 
     def ops(self):
@@ -180,7 +181,16 @@ class OpChain:
     def evaluate(self, q: np.ndarray, e: np.ndarray, features: dict, jacobian: bool):
         """Tool frames X (N, K, 4, 4) and, with ``jacobian``, J (N, K, 6, P): rows [position of
         the tool origin; rotation vector in the root frame] per unit change of each parameter.
-        ``features`` maps feature names to (N,) values (``"one"`` included)."""
+        ``features`` maps feature names to (N,) values (``"one"`` included). Evaluated by
+        :class:`~drake_calib.model.batch_chain.BatchPlan` (few, large numpy operations);
+        :meth:`evaluate_reference` is the op-by-op oracle it is tested against."""
+        if self._plan is None:
+            from drake_calib.model.batch_chain import BatchPlan
+            self._plan = BatchPlan(self)
+        return self._plan.evaluate(q, e, features, jacobian)
+
+    def evaluate_reference(self, q: np.ndarray, e: np.ndarray, features: dict, jacobian: bool):
+        """:meth:`evaluate` op by op (the original implementation, kept as the test oracle)."""
         N, P = len(q), self.num_parameters
         consts = self._constants(e)
         st = _State(np.broadcast_to(np.eye(4), (N, 4, 4)).copy())
