@@ -125,6 +125,11 @@ class CalibrationProblem:
         if np.any(self.lower > self.upper):
             raise InputError("a lower bound exceeds its upper bound")
         self._scale, self._rot = self._whitening()
+        # the observation is fixed once made: its mask and the parameter scales do not change
+        self._mask = self.observation.mask
+        self._mask.flags.writeable = False
+        self._all_rows = bool(self._mask.all())
+        self._scales = self.model.parameters.scales
 
     # ------------------------------------------------------------------ sizes
     @property
@@ -139,17 +144,17 @@ class CalibrationProblem:
 
     @property
     def mask(self) -> np.ndarray:
-        """(N, R) bool: the rows measured."""
-        return self.observation.mask
+        """(N, R) bool: the rows measured (a fresh copy)."""
+        return self._mask.copy()
 
     @property
     def num_rows(self) -> int:
         """The number of measured residual rows (priors not counted)."""
-        return int(self.mask.sum())
+        return self._mask.size if self._all_rows else int(self._mask.sum())
 
     @property
     def scales(self) -> np.ndarray:
-        return self.model.parameters.scales
+        return self._scales.copy()
 
     def has_prior(self) -> np.ndarray:
         return np.isfinite(self.prior_sigma) & (self.prior_sigma > 0)
@@ -186,7 +191,7 @@ class CalibrationProblem:
         w = self._scale * np.sqrt(self.pose_weights)[:, None]
         if row_weights is not None:
             w = w * np.sqrt(row_weights)[:, None]
-        w = np.where(self.mask, w, 0.0)
+        w = np.where(self._mask, w, 0.0)
         if self._rot is not None:
             N = len(r)
             r = np.einsum("nbij,nbj->nbi", self._rot, r.reshape(N, 2, 3)).reshape(N, 6)
@@ -204,15 +209,26 @@ class CalibrationProblem:
             r, J = self.observation.residuals_and_jacobian(self.model, self.q, e)
         else:
             r, J = self.observation.residuals(self.model, self.q, e), None
-        rw, Jw = self.whiten(r, J, row_weights)
-        mask = self.mask
-        rw = rw[mask]
         prior = self.has_prior() & include_prior
+        if self._all_rows and self._rot is None:
+            # every row measured, noise in M: the same products as whiten + mask, without the
+            # masking copies (the hot path of the solvers)
+            w = self._scale * np.sqrt(self.pose_weights)[:, None]
+            if row_weights is not None:
+                w = w * np.sqrt(row_weights)[:, None]
+            rw = (r * w).reshape(-1)
+            if jacobian:
+                Jw = np.multiply(J, w[:, :, None], out=J).reshape(-1, J.shape[-1])
+                Jw /= self._scales[None, :]
+        else:
+            rw, Jw = self.whiten(r, J, row_weights)
+            rw = rw[self._mask]
+            if jacobian:
+                Jw = Jw[self._mask] / self._scales[None, :]
         if prior.any():
             rw = np.concatenate([rw, (e[prior] - self.prior_mean[prior]) / self.prior_sigma[prior]])
         if not jacobian:
             return rw, None
-        Jw = Jw[mask] / self.scales[None, :]
         if prior.any():
             Jp = np.zeros((prior.sum(), Jw.shape[1]))
             Jp[np.arange(prior.sum()), np.flatnonzero(prior)] = 1.0 / (
@@ -225,7 +241,7 @@ class CalibrationProblem:
         whitened matrix and the SI residuals; rows with weight 0 are returned as 0 in SI."""
         N, R = self.num_poses, self.rows
         full = np.zeros((N, R))
-        full[self.mask] = rw[: self.num_rows]
+        full[self._mask] = rw[: self.num_rows]
         w = self._scale * np.sqrt(self.pose_weights)[:, None]
         if row_weights is not None:
             w = w * np.sqrt(row_weights)[:, None]
@@ -237,7 +253,7 @@ class CalibrationProblem:
 
     def residuals(self, e: np.ndarray) -> np.ndarray:
         """Unweighted residuals (N, R) in SI, of the kind this problem fits (unmeasured rows 0)."""
-        return np.where(self.mask, self.observation.residuals(self.model, self.q, e), 0.0)
+        return np.where(self._mask, self.observation.residuals(self.model, self.q, e), 0.0)
 
     def whitened_residuals(self, e: np.ndarray, row_weights=None) -> np.ndarray:
         """(N, R) whitened, weighted residuals (unmeasured rows 0)."""

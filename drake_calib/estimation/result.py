@@ -179,10 +179,28 @@ def finish(method, status, message, problem, e, identified, iterations, cost0, i
         prior_sigma=np.where(problem.has_prior(), problem.prior_sigma, np.inf))
 
 
+_CHI2_CACHE: dict = {}
+
+
 def chi2_ppf(p: float, dof) -> np.ndarray:
-    """The χ² quantile (scipy, imported when first needed)."""
-    import scipy.stats
-    return scipy.stats.chi2.ppf(p, dof)
+    """The χ² quantile (scipy, imported when first needed), element-wise over ``dof``; each
+    distinct (p, dof) is computed once per process (the same scipy value every time)."""
+    d = np.asarray(dof)
+    flat = d.reshape(-1)
+    first = flat[:1]
+    if flat.size and np.all(flat == first[0]):
+        u, inv = first, np.zeros(flat.size, int)
+    else:
+        u, inv = np.unique(flat, return_inverse=True)
+    vals = np.empty(len(u))
+    for i, k in enumerate(u.tolist()):
+        key = (float(p), k)
+        if key not in _CHI2_CACHE:
+            import scipy.stats
+            _CHI2_CACHE[key] = float(scipy.stats.chi2.ppf(p, k))
+        vals[i] = _CHI2_CACHE[key]
+    out = vals[inv].reshape(d.shape)
+    return out if d.ndim else float(out)
 
 
 def predicted_tool_std(model: KinematicModel, covariance: np.ndarray, q, e) -> np.ndarray:

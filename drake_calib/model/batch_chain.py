@@ -82,7 +82,8 @@ class BatchPlan:
                 for k, _ in op.params:
                     self.c_E[r * L + m, k] += 1.0
                     run_params.append((k, r, m, op.axis, op.kind == "R"))
-        self.c_A, self.c_B = A, B
+        self.c_A_t = np.ascontiguousarray(A.transpose(1, 0, 2, 3))            # (L, R, 4, 4)
+        self.c_B_t = np.ascontiguousarray(B.transpose(1, 0, 2, 3, 4)).reshape(L, R, 3, 16)
         self.run_params = run_params
         # configuration-dependent ops per path
         self.vary = []
@@ -109,6 +110,14 @@ class BatchPlan:
         # which path's frames each parameter's op lives in, and its slot in the local vectors
         self._param_layout()
         self.feature_params = sorted({(k, f) for v in self.vary for _i, k, f in v["feats"]})
+        rot = np.zeros(P)
+        prismatic = []
+        for lay in self.layout:
+            rot[lay["k"]] = lay["rot"]
+            prismatic += list(lay["k"][~lay["rot"]])
+        self.rot_flag, self.prismatic = rot, np.array(sorted(prismatic), int)
+        self.prismatic_mask = np.zeros(P, bool)
+        self.prismatic_mask[self.prismatic] = True
         self._key, self._consts = None, None
 
     def _param_layout(self):
@@ -135,7 +144,7 @@ class BatchPlan:
                 if not r0 <= run < r0 + m + 1:
                     continue
                 f = run - r0                            # the frame at the end of run f is F_f
-                run_slots.append((f, cols[f], cols[f] + 1, run, slot, axis))
+                run_slots.append((f, cols[f], cols[f] + 1, run, slot, axis, k))
                 ks.append(k), frame.append(f), ca.append(cols[f]), co.append(cols[f] + 1)
                 rot.append(r)
                 cols[f] += 2
@@ -146,7 +155,15 @@ class BatchPlan:
             for f, _ca, c_origin, *_ in run_slots:
                 local0[f, 3, c_origin] = 1.0
             rs = (tuple(np.array(x, int) for x in zip(*run_slots)) if run_slots else None)
-            self.layout.append({"local0": local0, "rs": rs, "k": np.array(ks, int), "frame": np.array(frame, int),
+            # the dense form: rows 4f..4f+3 of column k (axis) and P + k (origin) of parameter k
+            dense0 = np.zeros((4 * (m + 1), 2 * self.P))
+            for (f, _c, vec), k in zip(fixed_vecs[::2], ks):
+                dense0[4 * f:4 * f + 4, k] = vec
+                dense0[4 * f + 3, self.P + k] = 1.0
+            for f, *_x, k in run_slots:
+                dense0[4 * f + 3, self.P + k] = 1.0
+            rows3 = None if rs is None else 4 * rs[0][:, None] + np.arange(3)
+            self.layout.append({"local0": local0, "rs": rs, "dense0": dense0, "rows3": rows3, "k": np.array(ks, int), "frame": np.array(frame, int),
                                 "ca": np.array(ca, int), "co": np.array(co, int),
                                 "rot": np.array(rot, bool), "width": width,
                                 "fixed": fixed_vecs, "run_slots": run_slots})
@@ -159,14 +176,15 @@ class BatchPlan:
         if self._key == key:
             return self._consts
         R, L = self.c_const.shape
-        v = self.c_const + (self.c_E @ e).reshape(R, L)
-        M = self.c_A + np.einsum("rlb,rlbij->rlij", np.stack([np.cos(v), np.sin(v), v], -1),
-                                 self.c_B)
-        Q = np.empty((R, L + 1, 4, 4))
-        Q[:, 0] = np.eye(4)
+        v = (self.c_const + (self.c_E @ e).reshape(R, L)).T                # (L, R), slot-major
+        basis = np.stack([np.cos(v), np.sin(v), v], -1)[:, :, None, :]      # (L, R, 1, 3)
+        M = self.c_A_t + (basis @ self.c_B_t).reshape(L, R, 4, 4)
+        Qt = np.empty((L + 1, R, 4, 4))                                     # prefix products
+        Qt[0] = np.eye(4)
         for m in range(L):
-            np.matmul(Q[:, m], M[:, m], out=Q[:, m + 1])
-        C = Q[:, L]
+            np.matmul(Qt[m], M[m], out=Qt[m + 1])
+        C = Qt[L]
+        Q = Qt.transpose(1, 0, 2, 3)
         Rt = np.swapaxes(C[:, :3, :3], 1, 2)
         out = []
         for pi, p in enumerate(self.paths):
@@ -174,18 +192,28 @@ class BatchPlan:
             m = len(p.varies)
             Cp = C[r0:r0 + m + 1]
             lay = self.layout[pi]
-            local = lay["local0"].copy()
+            dense = lay["dense0"].copy()
+            local = None
             rs = lay["rs"]
             if rs is not None:
-                f, c_axis, c_origin, run, slot, axis = rs
+                # each run parameter's op axis and origin in the frame at the end of its run
+                f, c_axis, c_origin, run, slot, axis, k = rs
                 Qm = Q[run, slot]                               # (n, 4, 4)
-                Rr = Rt[run]                                    # (n, 3, 3)
-                u = Qm[np.arange(len(run)), :3, axis]           # (n, 3)
-                local[f, :3, c_axis] = np.einsum("nij,nj->ni", Rr, u)
-                local[f, :3, c_origin] = np.einsum("nij,nj->ni", Rr, Qm[:, :3, 3] - C[run, :3, 3])
+                vecs = np.empty((len(run), 3, 2))
+                vecs[:, :, 0] = Qm[np.arange(len(run)), :3, axis]
+                vecs[:, :, 1] = Qm[:, :3, 3] - C[run, :3, 3]
+                vecs = Rt[run] @ vecs                           # (n, 3, 2)
+                dense[lay["rows3"], k[:, None]] = vecs[:, :, 0]
+                dense[lay["rows3"], self.P + k[:, None]] = vecs[:, :, 1]
+                if not self.merged:
+                    local = lay["local0"].copy()
+                    local[f, :3, c_axis] = vecs[:, :, 0]
+                    local[f, :3, c_origin] = vecs[:, :, 1]
+            elif not self.merged:
+                local = lay["local0"]
             Tv = self.vary[pi]["T"]
             G = Tv @ Cp[1:, None] if m else np.zeros((0, 4, 4, 4))   # (m, 4, 4, 4)
-            out.append({"C0": Cp[0], "G": G, "local": local})
+            out.append({"C0": Cp[0], "G": G, "local": local, "dense": dense})
         self._key, self._consts = key, out
         return out
 
@@ -196,15 +224,7 @@ class BatchPlan:
         N = len(q)
         consts = self.constants(e)
         if self.merged:
-            frames = self._frames(0, q, e, features, consts[0], None)
-            X = frames[-1]
-            if not jacobian:
-                return X[:, None], None
-            J6 = np.zeros((6, self.P, N))
-            self._screw(J6, 0, self._vectors(0, frames, consts[0]), X[:, :3, 3].T)
-            for k, f in self.feature_params:
-                J6[:, k, :] *= features[f][None, :]
-            return X[:, None], np.ascontiguousarray(J6.transpose(2, 0, 1))[:, None]
+            return self._evaluate_one(q, e, features, jacobian, consts[0])
         trunk_frames = self._frames(0, q, e, features, consts[0], None)
         trunk_vecs = self._vectors(0, trunk_frames, consts[0]) if jacobian else None
         Xs, Js = [], []
@@ -226,6 +246,48 @@ class BatchPlan:
         J = np.stack(Js, axis=0)                             # (K, 6, P, N)
         return X, np.ascontiguousarray(J.transpose(3, 0, 1, 2))
 
+    def _evaluate_one(self, q, e, features, jacobian, c):
+        """One tool (trunk and branch one path): frames side by side (N, 4, m+1, 4), so that
+        every parameter's axis and origin come from one matrix product with the dense local
+        vectors, already in parameter order."""
+        N, P = len(q), self.P
+        m = len(self.vary[0]["const"])
+        Fs = np.empty((N, 4, m + 1, 4))
+        Fs[:, :, 0, :] = c["C0"]
+        if m:
+            G = self._g(0, q, e, features, c)
+            for i in range(m):
+                np.matmul(Fs[:, :, i, :], G[i], out=Fs[:, :, i + 1, :])
+        X = np.ascontiguousarray(Fs[:, :, m, :])
+        if not jacobian:
+            return X[:, None], None
+        res = (Fs.reshape(N * 4, 4 * (m + 1)) @ c["dense"]).reshape(N, 4, 2 * P)
+        W, O = res[:, :3, :P], res[:, :3, P:]
+        d = X[:, :3, 3, None] - O
+        J = np.empty((N, 6, P))
+        np.subtract(W[:, 1] * d[:, 2], W[:, 2] * d[:, 1], out=J[:, 0])
+        np.subtract(W[:, 2] * d[:, 0], W[:, 0] * d[:, 2], out=J[:, 1])
+        np.subtract(W[:, 0] * d[:, 1], W[:, 1] * d[:, 0], out=J[:, 2])
+        np.multiply(W, self.rot_flag, out=J[:, 3:])
+        if self.prismatic.size:
+            np.copyto(J[:, :3], W, where=self.prismatic_mask)
+        for k, f in self.feature_params:
+            J[:, :, k] *= features[f][:, None]
+        return X[:, None], J[:, None]
+
+    def _g(self, pi, q, e, features, c):
+        """G_i = V_i · C_i (m, N, 4, 4) of path ``pi`` for the configurations q."""
+        N = len(q)
+        vd = self.vary[pi]
+        m = len(vd["const"])
+        V = vd["const"][:, None] + np.where(vd["has_joint"][:, None], q.T[vd["joint"]], 0.0)
+        if vd["one"].any():
+            V = V + (vd["one"] @ e)[:, None]
+        for i, k, f in vd["feats"]:
+            V[i] = V[i] + features[f] * e[k]
+        basis = np.stack([np.ones_like(V), np.cos(V), np.sin(V), V], axis=-1)   # (m, N, 4)
+        return np.matmul(basis, c["G"].reshape(m, 4, 16)).reshape(m, N, 4, 4)
+
     def _frames(self, pi, q, e, features, c, start):
         """F_0 … F_m (m + 1, N, 4, 4) of path ``pi`` from ``start`` (None: the root frame)."""
         N = len(q)
@@ -238,13 +300,7 @@ class BatchPlan:
             np.matmul(start, c["C0"], out=F[0])
         if not m:
             return F
-        V = vd["const"][:, None] + np.where(vd["has_joint"][:, None], q.T[vd["joint"]], 0.0)
-        if vd["one"].any():
-            V = V + (vd["one"] @ e)[:, None]
-        for i, k, f in vd["feats"]:
-            V[i] = V[i] + features[f] * e[k]
-        basis = np.stack([np.ones_like(V), np.cos(V), np.sin(V), V], axis=-1)   # (m, N, 4)
-        G = np.matmul(basis, c["G"].reshape(m, 4, 16)).reshape(m, N, 4, 4)
+        G = self._g(pi, q, e, features, c)
         for i in range(m):
             np.matmul(F[i], G[i], out=F[i + 1])
         return F

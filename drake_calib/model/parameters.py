@@ -15,6 +15,7 @@ Values are SI internally (m, rad, rad/(N·m), dimensionless); ``scale`` converts
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numpy as np
 
@@ -65,7 +66,11 @@ class ParameterSet:
 
     @property
     def scales(self) -> np.ndarray:
-        """SI-to-display factor per parameter (mm per m, deg per rad, …)."""
+        """SI-to-display factor per parameter (mm per m, deg per rad, …); a fresh copy."""
+        return self._scales.copy()
+
+    @functools.cached_property
+    def _scales(self) -> np.ndarray:
         return np.array([p.scale for p in self.params])
 
     def index(self, name: str) -> int:
