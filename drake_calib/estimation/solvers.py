@@ -23,11 +23,11 @@ by iteratively reweighted least squares on the χ(6) statistic of each pose.
 """
 from __future__ import annotations
 
-import sys
 import time
 
 import numpy as np
 
+from drake_calib.blas import ONE_THREAD_BLAS
 from drake_calib.errors import CalibrationError, InputError
 from drake_calib.estimation.identifiability import analyze, format_combination, numerical_rank
 from drake_calib.estimation.problem import CalibrationProblem
@@ -59,47 +59,10 @@ def _structural_rank(problem, samples, seed):
     return numerical_rank(np.linalg.svd(Jf / np.where(norms > 0, norms, 1.0), compute_uv=False))
 
 
-class _OneThreadBLAS:
-    """Every loaded BLAS held at one thread inside the block, restored after. The loaded
-    libraries are scanned (threadpoolctl, ~0.1 ms) again only when modules were imported since
-    the last scan (a new module may have loaded another BLAS)."""
-
-    def __init__(self):
-        self._libs, self._modules, self._saved, self._depth = [], -1, [], 0
-
-    def __enter__(self):
-        self._depth += 1
-        if self._depth > 1:          # nested: the outermost block holds and restores
-            return self
-        if len(sys.modules) != self._modules:
-            from threadpoolctl import ThreadpoolController
-            self._libs = ThreadpoolController().select(user_api="blas").lib_controllers
-            self._modules = len(sys.modules)
-        self._saved = []
-        for lib in self._libs:
-            n = lib.get_num_threads()
-            if n != 1:
-                lib.set_num_threads(1)
-                self._saved.append((lib, n))
-        return self
-
-    def __exit__(self, *exc):
-        self._depth -= 1
-        if self._depth:
-            return False
-        for lib, n in self._saved:
-            lib.set_num_threads(n)
-        self._saved = []
-        return False
-
-
-_BLAS = _OneThreadBLAS()
-
-
 def _single_threaded_blas():
     """BLAS limited to one thread: the matrices here are tall and thin (6N × ≤ 50), where
     OpenBLAS threads cost more than they give (measured 3–10× slower on 2 busy cores)."""
-    return _BLAS
+    return ONE_THREAD_BLAS
 
 
 def identify(problem: CalibrationProblem, *, method: str = "lm", split: str = "subset",

@@ -20,10 +20,15 @@ checks it); the cost per evaluation no longer grows with the number of ops in Py
 """
 from __future__ import annotations
 
+import threading
+
 import numpy as np
+
+from drake_calib.blas import ONE_THREAD_BLAS
 
 _PAIRS = [(1, 2), (2, 0), (0, 1)]
 ONE = "one"
+CHUNK = 2048   # configurations per block of the Jacobian assembly (measured: 256–1024 alike)
 
 
 def _templates(op):
@@ -119,6 +124,17 @@ class BatchPlan:
         self.prismatic_mask = np.zeros(P, bool)
         self.prismatic_mask[self.prismatic] = True
         self._key, self._consts = None, None
+        self._scratch = threading.local()
+
+    def _buffer(self, name: str, shape: tuple) -> np.ndarray:
+        """A work array of this thread, reused between evaluations of the same shape (fresh
+        large arrays cost page faults that dominated the kernel at N ≥ 1000); never returned
+        to a caller."""
+        bufs = self._scratch.__dict__
+        a = bufs.get(name)
+        if a is None or a.shape != shape:
+            a = bufs[name] = np.empty(shape)
+        return a
 
     def _param_layout(self):
         """Per path: frame index f (0..m) and two local-vector columns (axis, origin) per
@@ -221,10 +237,15 @@ class BatchPlan:
     def evaluate(self, q: np.ndarray, e: np.ndarray, features: dict, jacobian: bool):
         """Tool frames X (N, K, 4, 4) and, with ``jacobian``, J (N, K, 6, P); see
         :meth:`OpChain.evaluate`."""
+        with ONE_THREAD_BLAS:
+            consts = self.constants(e)
+            if self.merged:
+                return self._evaluate_one(q, e, features, jacobian, consts[0])
+            return self._evaluate_tree(q, e, features, jacobian, consts)
+
+    def _evaluate_tree(self, q, e, features, jacobian, consts):
+        """Several tools: the trunk once, then each branch from the trunk's end frame."""
         N = len(q)
-        consts = self.constants(e)
-        if self.merged:
-            return self._evaluate_one(q, e, features, jacobian, consts[0])
         trunk_frames = self._frames(0, q, e, features, consts[0], None)
         trunk_vecs = self._vectors(0, trunk_frames, consts[0]) if jacobian else None
         Xs, Js = [], []
@@ -252,7 +273,7 @@ class BatchPlan:
         vectors, already in parameter order."""
         N, P = len(q), self.P
         m = len(self.vary[0]["const"])
-        Fs = np.empty((N, 4, m + 1, 4))
+        Fs = self._buffer("Fs", (N, 4, m + 1, 4))
         Fs[:, :, 0, :] = c["C0"]
         if m:
             G = self._g(0, q, e, features, c)
@@ -261,16 +282,24 @@ class BatchPlan:
         X = np.ascontiguousarray(Fs[:, :, m, :])
         if not jacobian:
             return X[:, None], None
-        res = (Fs.reshape(N * 4, 4 * (m + 1)) @ c["dense"]).reshape(N, 4, 2 * P)
-        W, O = res[:, :3, :P], res[:, :3, P:]
-        d = X[:, :3, 3, None] - O
         J = np.empty((N, 6, P))
-        np.subtract(W[:, 1] * d[:, 2], W[:, 2] * d[:, 1], out=J[:, 0])
-        np.subtract(W[:, 2] * d[:, 0], W[:, 0] * d[:, 2], out=J[:, 1])
-        np.subtract(W[:, 0] * d[:, 1], W[:, 1] * d[:, 0], out=J[:, 2])
-        np.multiply(W, self.rot_flag, out=J[:, 3:])
-        if self.prismatic.size:
-            np.copyto(J[:, :3], W, where=self.prismatic_mask)
+        F2 = Fs.reshape(N * 4, 4 * (m + 1))
+        for s in range(0, N, CHUNK):        # blocks of configurations: work arrays stay in cache
+            n = min(CHUNK, N - s)
+            res = self._buffer("res", (n * 4, 2 * P))
+            np.matmul(F2[4 * s:4 * (s + n)], c["dense"], out=res)
+            res = res.reshape(n, 4, 2 * P)
+            W, O = res[:, :3, :P], res[:, :3, P:]
+            d = np.subtract(X[s:s + n, :3, 3, None], O, out=self._buffer("d", (n, 3, P)))
+            a, b = self._buffer("a", (n, P)), self._buffer("b", (n, P))
+            Jc = J[s:s + n]
+            for row, (i, j) in enumerate(((1, 2), (2, 0), (0, 1))):
+                np.multiply(W[:, i], d[:, j], out=a)
+                np.multiply(W[:, j], d[:, i], out=b)
+                np.subtract(a, b, out=Jc[:, row])
+            np.multiply(W, self.rot_flag, out=Jc[:, 3:])
+            if self.prismatic.size:
+                np.copyto(Jc[:, :3], W, where=self.prismatic_mask)
         for k, f in self.feature_params:
             J[:, :, k] *= features[f][:, None]
         return X[:, None], J[:, None]
@@ -285,8 +314,14 @@ class BatchPlan:
             V = V + (vd["one"] @ e)[:, None]
         for i, k, f in vd["feats"]:
             V[i] = V[i] + features[f] * e[k]
-        basis = np.stack([np.ones_like(V), np.cos(V), np.sin(V), V], axis=-1)   # (m, N, 4)
-        return np.matmul(basis, c["G"].reshape(m, 4, 16)).reshape(m, N, 4, 4)
+        basis = self._buffer(f"basis{pi}", (m, N, 4))
+        basis[..., 0] = 1.0
+        np.cos(V, out=basis[..., 1])
+        np.sin(V, out=basis[..., 2])
+        basis[..., 3] = V
+        G = self._buffer(f"G{pi}", (m, N, 16))
+        np.matmul(basis, c["G"].reshape(m, 4, 16), out=G)
+        return G.reshape(m, N, 4, 4)
 
     def _frames(self, pi, q, e, features, c, start):
         """F_0 … F_m (m + 1, N, 4, 4) of path ``pi`` from ``start`` (None: the root frame)."""

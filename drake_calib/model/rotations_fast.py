@@ -67,14 +67,21 @@ def euler_rates_from_omega(angles: np.ndarray, seq: str, J: np.ndarray) -> np.nd
     i, j, k, s, rev = spec
     a = angles[:, ::-1] if rev else angles
     ca, sa = np.cos(a[:, 0])[:, None], np.sin(a[:, 0])[:, None]
-    cb, tb = np.cos(a[:, 1])[:, None], np.tan(a[:, 1])[:, None]
+    cb, sb = np.cos(a[:, 1])[:, None], np.sin(a[:, 1])[:, None]
     wi, wj, wk = J[:, i], J[:, j], J[:, k]
-    # in the basis (e_i, e_j, e_k): E = [[1, 0, s·sb], [0, ca, −s·sa·cb], [0, s·sa, ca·cb]]
+    # in the basis (e_i, e_j, e_k): E = [[1, 0, s·sb], [0, ca, −s·sa·cb], [0, s·sa, ca·cb]], so
+    # rate_c = (ca·ω_k − s·sa·ω_j) / cb, rate_b = ca·ω_j + s·sa·ω_k, rate_a = ω_i − s·sb·rate_c
     out = np.empty_like(J)
-    r0 = wi + tb * (sa * wj - s * ca * wk)
-    r1 = ca * wj + s * sa * wk
-    r2 = (ca * wk - s * sa * wj) / cb
-    out[:, 0], out[:, 1], out[:, 2] = (r2, r1, r0) if rev else (r0, r1, r2)
+    r0, r1, r2 = (out[:, 2], out[:, 1], out[:, 0]) if rev else (out[:, 0], out[:, 1], out[:, 2])
+    tmp = np.empty_like(wi)
+    np.multiply(wk, ca / cb, out=r2)
+    np.multiply(wj, s * sa / cb, out=tmp)
+    r2 -= tmp
+    np.multiply(wj, ca, out=r1)
+    np.multiply(wk, s * sa, out=tmp)
+    r1 += tmp
+    np.multiply(r2, s * sb, out=tmp)
+    np.subtract(wi, tmp, out=r0)
     return out
 
 
