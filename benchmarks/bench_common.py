@@ -102,6 +102,35 @@ def markdown_table(rows: list[Row]) -> str:
     return "\n".join(out)
 
 
+# ---------------------------------------------------------------------------- targets
+@dataclasses.dataclass
+class Target:
+    """One row of the printed "Targets" table: what was asked, what was measured, and whether
+    it was met (None: not measured in this run, e.g. a size or a step that was skipped). Any
+    bench module contributes rows by returning a list of these; ``run.py`` prints them all."""
+    name: str
+    target: str
+    measured: str
+    met: bool | None
+    notes: str = ""
+
+    def cells(self):
+        verdict = "not measured" if self.met is None else "met" if self.met else "missed"
+        return [self.name, self.target, self.measured, verdict, self.notes]
+
+
+TARGET_HEADER = ["target", "asked", "measured", "met/missed", "notes"]
+
+
+def targets_table(targets: list[Target]) -> str:
+    """The targets as one Markdown table."""
+    cells = [TARGET_HEADER] + [t.cells() for t in targets]
+    widths = [max(len(str(c[i])) for c in cells) for i in range(len(TARGET_HEADER))]
+    line = lambda c: "| " + " | ".join(str(x).ljust(w) for x, w in zip(c, widths)) + " |"  # noqa: E731
+    return "\n".join([line(TARGET_HEADER), "|" + "|".join("-" * (w + 2) for w in widths) + "|"]
+                     + [line(t.cells()) for t in targets])
+
+
 # ---------------------------------------------------------------------------- environment
 def peak_rss_mib() -> float:
     """Peak resident set size of this process (ru_maxrss is KiB on Linux, bytes on macOS)."""

@@ -234,3 +234,51 @@ def profile_default(problem, calls: int = 20) -> dict:
                 n += nc
         out[label] = {"cum_s_per_call": cum / calls, "calls_per_fit": n / calls}
     return out
+
+
+# issue 17's identification targets (benchmarks, never timed tests)
+TARGET_SPEEDUP_30 = 300.0     # identify lm at N = 30 vs the study's FD+LM in the same run
+TARGET_ABS_30_S = 1.5e-3      # the issue's equivalent when it was set ("today 104×, i.e. ≈ 1.5 ms")
+TARGET_10000_S = 0.4          # identify lm at N = 10 000
+TARGET_SLOPE = 1.1            # log-log slope of the two largest sizes: "growth stays linear"
+
+
+def targets(out: dict) -> list:
+    """The identification rows of the Targets table from :func:`run`'s output."""
+    from bench_common import Target
+
+    cells, rows = out["cells"], []
+
+    def lm(N):
+        c = cells.get(str(N), {}).get("lm")
+        return None if not c or c.get("skipped") else c
+
+    c30 = lm(30)
+    sp = c30.get("speedup_vs_study") if c30 else None
+    rows.append(Target(
+        "identify lm N=30 vs study FD+LM (same run)", f"≥ {TARGET_SPEEDUP_30:.0f}× faster",
+        "not run" if sp is None else f"{sp:.0f}× ({fmt_time(c30['stats_s']['median'])} vs "
+        f"{fmt_time(c30['stats_s']['median'] * sp)})", None if sp is None else sp >= TARGET_SPEEDUP_30,
+        "the study FD+LM runs on the same residual kernel, so it gains from it too"
+        if sp is not None else "needs N=30 and the study method (no --skip-study)"))
+    rows.append(Target(
+        "identify lm N=30, absolute", f"≤ {fmt_time(TARGET_ABS_30_S)} (the issue's equivalent)",
+        "not run" if c30 is None else fmt_time(c30["stats_s"]["median"]),
+        None if c30 is None else c30["stats_s"]["median"] <= TARGET_ABS_30_S,
+        "" if c30 is None else f"min {fmt_time(c30['stats_s']['min'])}, "
+        f"max {fmt_time(c30['stats_s']['max'])}"))
+    c10k = lm(10000)
+    rows.append(Target(
+        "identify lm N=10000", f"≤ {TARGET_10000_S:g} s",
+        "not run (--large)" if c10k is None else fmt_time(c10k["stats_s"]["median"]),
+        None if c10k is None else c10k["stats_s"]["median"] <= TARGET_10000_S,
+        "" if c10k is None else f"min {fmt_time(c10k['stats_s']['min'])}, "
+        f"max {fmt_time(c10k['stats_s']['max'])}, {c10k['stats_s']['n']} rep"))
+    g = out.get("growth") or {}
+    slope = g.get("loglog_slope_last_pair")
+    sizes = out.get("sizes", [])
+    rows.append(Target(
+        "lm cost growth", f"linear (log-log slope ≤ {TARGET_SLOPE:g} between the two largest N)",
+        "one size only" if slope is None else f"{slope:.2f} ({sizes[-2]}→{sizes[-1]})",
+        None if slope is None else slope <= TARGET_SLOPE))
+    return rows

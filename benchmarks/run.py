@@ -73,6 +73,7 @@ def main(argv=None) -> int:
     log = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731 (progress on stderr)
     payload = {"args": {k: v for k, v in vars(args).items()}, "environment": bc.environment()}
     rows: list[bc.Row] = []
+    targets: list[bc.Target] = []   # the Targets table: every bench module may add rows
 
     log(f"identification on the study's simulation set-up, N = {args.sizes_list} …")
     case = bi.StudyCase(seed=args.seed)
@@ -80,6 +81,7 @@ def main(argv=None) -> int:
         case, args.sizes_list, repeats=args.repeats, skip_study=args.skip_study,
         study_max_n=args.study_max_n, budget_s=args.budget, blas1=not args.no_blas1, log=log)
     rows += id_rows
+    targets += bi.targets(payload["identification"])
 
     if not args.no_profile:
         log("profiling the default path …")
@@ -129,11 +131,16 @@ def main(argv=None) -> int:
     payload["environment"]["loadavg_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
     payload["total_wall_s"] = total
     payload["table"] = [dict(zip(bc.HEADER, r.cells()), data=r.data) for r in rows]
+    payload["targets"] = [dict(zip(bc.TARGET_HEADER, t.cells())) for t in targets]
 
     bc.write_json_atomic(args.json, payload)
     print(bc.markdown_table(rows))
     print()
     _print_footer(payload, args)
+    print("\nTargets (issue 17; load average "
+          f"{_load(payload['environment'].get('loadavg_start'))} at start, "
+          f"{_load(payload['environment'].get('loadavg_end'))} at end):\n")
+    print(bc.targets_table(targets))
     print(f"\nwrote {args.json} ({total:.0f} s wall)")
     return 0
 
