@@ -88,7 +88,10 @@ class BatchPlan:
                     self.c_E[r * L + m, k] += 1.0
                     run_params.append((k, r, m, op.axis, op.kind == "R"))
         self.c_A_t = np.ascontiguousarray(A.transpose(1, 0, 2, 3))            # (L, R, 4, 4)
-        self.c_B_t = np.ascontiguousarray(B.transpose(1, 0, 2, 3, 4)).reshape(L, R, 3, 16)
+        self.c_B_t = np.ascontiguousarray(B.transpose(1, 0, 2, 3, 4)).reshape(L * R, 3, 16)
+        self.c_const_t = np.ascontiguousarray(self.c_const.T).reshape(-1)
+        self.c_E_t = np.ascontiguousarray(self.c_E.reshape(R, L, P).transpose(1, 0, 2)).reshape(
+            L * R, P)
         self.run_params = run_params
         # configuration-dependent ops per path
         self.vary = []
@@ -192,15 +195,18 @@ class BatchPlan:
         if self._key == key:
             return self._consts
         R, L = self.c_const.shape
-        v = (self.c_const + (self.c_E @ e).reshape(R, L)).T                # (L, R), slot-major
-        basis = np.stack([np.cos(v), np.sin(v), v], -1)[:, :, None, :]      # (L, R, 1, 3)
-        M = self.c_A_t + (basis @ self.c_B_t).reshape(L, R, 4, 4)
-        Qt = np.empty((L + 1, R, 4, 4))                                     # prefix products
+        v = self.c_const_t + self.c_E_t @ e                                  # (L·R,), slot-major
+        basis = np.empty((L * R, 1, 3))
+        np.cos(v, out=basis[:, 0, 0])
+        np.sin(v, out=basis[:, 0, 1])
+        basis[:, 0, 2] = v
+        M = (basis @ self.c_B_t).reshape(L, R, 4, 4)
+        M += self.c_A_t
+        Qt = np.empty((L + 1, R, 4, 4))      # prefix products Qt[m] = M[0]·…·M[m−1], all runs
         Qt[0] = np.eye(4)
         for m in range(L):
             np.matmul(Qt[m], M[m], out=Qt[m + 1])
         C = Qt[L]
-        Q = Qt.transpose(1, 0, 2, 3)
         Rt = np.swapaxes(C[:, :3, :3], 1, 2)
         out = []
         for pi, p in enumerate(self.paths):
@@ -214,7 +220,7 @@ class BatchPlan:
             if rs is not None:
                 # each run parameter's op axis and origin in the frame at the end of its run
                 f, c_axis, c_origin, run, slot, axis, k = rs
-                Qm = Q[run, slot]                               # (n, 4, 4)
+                Qm = Qt[slot, run]                              # (n, 4, 4)
                 vecs = np.empty((len(run), 3, 2))
                 vecs[:, :, 0] = Qm[np.arange(len(run)), :3, axis]
                 vecs[:, :, 1] = Qm[:, :3, 3] - C[run, :3, 3]
