@@ -35,9 +35,20 @@ class Identifiability:
     free: np.ndarray                  # (P,) bool: columns analysed
     identifiable: np.ndarray          # (P,) bool: a maximal identifiable subset
     condition_number: float           # σ_max / σ_rank of the identifiable directions (normalised)
-    null_basis: np.ndarray            # (free, nullity) null directions in display units
     subset_gram: np.ndarray           # JᵀJ of the identifiable subset (display units, weighted)
     rows: int                         # rows of the Jacobian
+    reduced: np.ndarray               # R of the column-normalised free Jacobian (Q R = J_n)
+    column_norms: np.ndarray          # the norms the free columns were divided by
+
+    @functools.cached_property
+    def null_basis(self) -> np.ndarray:
+        """(free, nullity) null directions in display units, each scaled to a largest entry of
+        1 (the right singular vectors past the rank; computed when first asked for)."""
+        _, _, Vt = np.linalg.svd(self.reduced, full_matrices=False)
+        null = Vt[self.rank:].T / self.column_norms[:, None]
+        if null.shape[1]:
+            null = null / np.max(np.abs(null), axis=0)
+        return null
 
     @functools.cached_property
     def _combinations(self):
@@ -208,24 +219,22 @@ def analyze(J: np.ndarray, names: list[str], free=None, rank_tol: float = RANK_T
     # one thin QR of the tall Jacobian; SVD and pivoting on the small R give the same singular
     # values, right singular vectors and pivot order (Q is orthonormal)
     Rn = np.linalg.qr(Jn, mode="r") if Jn.shape[0] > Jn.shape[1] else Jn
-    _, s, Vt = np.linalg.svd(Rn, full_matrices=False)
+    s = np.linalg.svd(Rn, compute_uv=False)
     rank = numerical_rank(s, rank_tol)
-    null = Vt[rank:].T / norms[:, None]  # (k_free, n_null), display units
-    if null.shape[1]:
-        null = null / np.max(np.abs(null), axis=0)
 
     # maximal identifiable subset by column-pivoted QR
     if priority is None:
         priority = [2 if n.startswith("base_") else 1 if n.startswith("marker_") else 0 for n in names]
     tie = 1.0 + 1e-6 * np.asarray(priority, float)[cols]
-    _, _, piv = scipy.linalg.qr(Rn * tie, mode="economic", pivoting=True)
+    _, piv = scipy.linalg.qr(Rn * tie, mode="r", pivoting=True)
     chosen = np.sort(piv[:rank])
     identifiable = np.zeros(P, bool)
     identifiable[cols[chosen]] = True
     return Identifiability(
         names=list(names), singular_values=s, rank=rank, free=free, identifiable=identifiable,
         condition_number=float(s[0] / s[rank - 1]) if rank else float("inf"),
-        null_basis=null, subset_gram=Jf[:, chosen].T @ Jf[:, chosen], rows=J.shape[0])
+        subset_gram=Jf[:, chosen].T @ Jf[:, chosen], rows=J.shape[0], reduced=Rn,
+        column_norms=norms)
 
 
 def _readable(null: np.ndarray, free_names: list[str]) -> tuple[list[dict], list[dict]]:
