@@ -6,7 +6,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench venv clean
+.PHONY: demo test bench bench-peers venv clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -28,6 +28,13 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) benchmarks/run.py
+
+# Optional: drake-calib side by side with FIGAROH, pybotics, Pinocchio and ur-analytic-ik.
+# pybotics pins numpy < 2 (it runs on numpy 2): installed without its dependencies.
+bench-peers: $(STAMP)
+	$(PY) -m pip install --quiet -e ".[peers]"
+	$(PY) -m pip install --quiet --no-deps pybotics
+	$(PY) benchmarks/bench_peers.py
 
 clean:
 	rm -rf $(VENV) out
