@@ -32,8 +32,8 @@ bench: $(STAMP)
 # Optional: drake-calib side by side with FIGAROH, pybotics, Pinocchio and ur-analytic-ik.
 # pybotics pins numpy < 2 (it runs on numpy 2): installed without its dependencies.
 bench-peers: $(STAMP)
-	$(PY) -m pip install --quiet -e ".[peers]"
-	$(PY) -m pip install --quiet --no-deps pybotics
+	$(PY) -m pip install --progress-bar on -e ".[peers]"
+	$(PY) -m pip install --progress-bar on --no-deps pybotics
 	$(PY) benchmarks/bench_peers.py
 
 clean:

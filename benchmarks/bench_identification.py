@@ -201,8 +201,9 @@ def _growth_rows(out: dict, sizes, method: str = "lm", per_n: bool = True
 PROFILE_KEYS = (
     ("identify", "solvers.py", "identify"),
     ("problem.weighted (r, J)", "problem.py", "weighted"),
-    ("  residuals_and_jacobian", "kinematic_model.py", "residuals_and_jacobian"),
-    ("    _evaluate (FK + screw J)", "kinematic_model.py", "_evaluate"),
+    ("  residuals_and_jacobian", "observation.py", "residuals_and_jacobian"),
+    ("    batched FK + exact J", "batch_chain.py", "evaluate"),
+    ("    Euler angles (closed form)", "rotations_fast.py", "euler_from_matrix"),
     ("    matrix_to_euler (scipy Rotation)", "poses.py", "matrix_to_euler"),
     ("lm_loop", "steps.py", "lm_loop"),
     ("identifiability.analyze", "identifiability.py", "analyze"),
