@@ -10,10 +10,15 @@ value depends on the configuration (joint motions, feature terms). Per evaluatio
   every parameter inside a run its op's axis and origin expressed in the frame at the *end* of
   the run; and the pre-multiplied templates of ``G_i = V_i · C_i``;
 * per configuration batch: the values of all V_i at once, every G_i at once (one batched
-  product of (cos, sin, value) with the templates), then m batched 4×4 products
-  ``F_i = F_{i−1} · G_i``; the axes and origins of every parameter's op from one batched product
-  of the frames F_i with the local vectors and one gather; the screw columns
-  ``[ω × (p_end − o); ω]`` (revolute) and ``[u; 0]`` (prismatic) for all parameters at once.
+  product of (1, cos, sin, value) with the templates), then m batched 4×4 products
+  ``F_i = F_{i−1} · G_i``; for one tool, the axes and origins of every parameter's op from one
+  matrix product of the frames side by side with a dense (4(m+1) × 2P) matrix of the local
+  vectors — already in parameter order — and the screw columns ``[ω × (p_end − o); ω]``
+  (revolute) and ``[u; 0]`` (prismatic) for all parameters at once, in blocks of CHUNK
+  configurations (work arrays reused per thread: fresh large arrays cost page faults). Several
+  tools (targets): the trunk once, each branch from its end frame, local vectors gathered.
+* BLAS is held at one thread inside (:mod:`drake_calib.blas`): two OpenBLAS threads made the
+  batched products several times slower on the 2-core machines.
 
 Same numbers as :meth:`OpChain.evaluate_reference` up to rounding (≈1e-16 relative; a test
 checks it); the cost per evaluation no longer grows with the number of ops in Python.
@@ -28,7 +33,7 @@ from drake_calib.blas import ONE_THREAD_BLAS
 
 _PAIRS = [(1, 2), (2, 0), (0, 1)]
 ONE = "one"
-CHUNK = 2048   # configurations per block of the Jacobian assembly (measured: 256–1024 alike)
+CHUNK = 512    # configurations per block of the Jacobian assembly (measured: 256–2048 alike)
 
 
 def _templates(op):
@@ -126,7 +131,7 @@ class BatchPlan:
         self.rot_flag, self.prismatic = rot, np.array(sorted(prismatic), int)
         self.prismatic_mask = np.zeros(P, bool)
         self.prismatic_mask[self.prismatic] = True
-        self._key, self._consts = None, None
+        self._cached = (None, None)          # (e bytes, constants): one attribute, thread-safe
         self._scratch = threading.local()
 
     def _buffer(self, name: str, shape: tuple) -> np.ndarray:
@@ -192,8 +197,9 @@ class BatchPlan:
         """Run products, the G_i templates and the local vectors for parameter vector e
         (cached for the last e)."""
         key = e.tobytes()
-        if self._key == key:
-            return self._consts
+        cached_key, cached = self._cached
+        if cached_key == key:
+            return cached
         R, L = self.c_const.shape
         v = self.c_const_t + self.c_E_t @ e                                  # (L·R,), slot-major
         basis = np.empty((L * R, 1, 3))
@@ -236,7 +242,7 @@ class BatchPlan:
             Tv = self.vary[pi]["T"]
             G = Tv @ Cp[1:, None] if m else np.zeros((0, 4, 4, 4))   # (m, 4, 4, 4)
             out.append({"C0": Cp[0], "G": G, "local": local, "dense": dense})
-        self._key, self._consts = key, out
+        self._cached = (key, out)
         return out
 
     # ------------------------------------------------------------------ per batch
@@ -262,8 +268,8 @@ class BatchPlan:
             if jacobian:
                 J6 = np.zeros((6, self.P, N))
                 p_end = X[:, :3, 3].T                        # (3, N)
-                self._screw(J6, 0, trunk_vecs, p_end)
-                self._screw(J6, b, self._vectors(b, frames, consts[b]), p_end)
+                self._screw(J6, trunk_vecs, p_end)
+                self._screw(J6, self._vectors(b, frames, consts[b]), p_end)
                 for k, f in self.feature_params:
                     J6[:, k, :] *= features[f][None, :]
                 Js.append(J6)
@@ -358,7 +364,9 @@ class BatchPlan:
         return lay, W, O
 
     @staticmethod
-    def _screw(J6, pi_unused, vecs, p_end):
+    def _screw(J6, vecs, p_end):
+        """Fill J6 (6, P, N) columns of one path's parameters: revolute [ω × (p_end − o); ω],
+        prismatic [u; 0]; ``vecs`` from :meth:`_vectors`, ``p_end`` (3, N)."""
         if vecs is None:
             return
         lay, W, O = vecs

@@ -25,8 +25,10 @@ from drake_calib.errors import InputError
 from drake_calib.model.chain import OpChain, Op, fixed, frame_ops
 from drake_calib.model.geometry import SerialChain
 from drake_calib.model.parameters import ParameterSet, frame_parameters
-from drake_calib.model.poses import (euler_errors, euler_rate_matrix, inv_left_jacobian_so3,
-                                     make_pose, matrix_to_euler, pose_residual)
+from drake_calib.model.poses import (check_sequence, euler_errors, inv_left_jacobian_so3,
+                                     make_pose)
+from drake_calib.model.rotations_fast import (euler_from_matrix, euler_rates_from_omega,
+                                              pose_residual_fast)
 from drake_calib.model.spec import Marker, ModelSpec, Targets
 from drake_calib.model.terms import APPLY, GEOMETRIC, ModelBuilder, resolve_terms
 from drake_calib.model.transforms import dh_origins, frame_error_transform
@@ -245,7 +247,7 @@ class KinematicModel:
         differences in ``seq`` (the study's formulation; singular at gimbal lock)."""
         X = self.poses(q, e)
         if rotation == "log":
-            return pose_residual(X, X_meas)
+            return pose_residual_fast(X, np.asarray(X_meas, float).reshape(-1, 4, 4))
         return self._euler_residual(X, X_meas, seq, meas_angles)[0]
 
     def residuals_and_jacobian(self, q, X_meas, e=None, rotation: str = "log",
@@ -253,18 +255,22 @@ class KinematicModel:
         """Residuals (N, 6) (see :meth:`residuals`) and their exact Jacobian (N, 6, P)."""
         X, J = self.poses_and_jacobian(q, e)
         if rotation == "log":
-            r = pose_residual(X, X_meas)
+            r = pose_residual_fast(X, np.asarray(X_meas, float).reshape(-1, 4, 4))
             J[:, 3:, :] = inv_left_jacobian_so3(r[:, 3:]) @ J[:, 3:, :]
         elif rotation == "euler":
             r, angles = self._euler_residual(X, X_meas, seq, meas_angles)
-            J[:, 3:, :] = np.linalg.inv(euler_rate_matrix(angles, seq)) @ J[:, 3:, :]
+            J[:, 3:, :] = euler_rates_from_omega(angles, seq, J[:, 3:, :])
         else:
             raise ValueError(f"rotation residual must be 'log' or 'euler', got {rotation!r}")
         return r, J
 
     @staticmethod
     def _euler_residual(X, X_meas, seq, meas_angles):
-        angles = matrix_to_euler(X[:, :3, :3], seq)
+        """Euler residual (N, 6) and the predicted angles (closed form, no scipy Rotation)."""
+        X_meas = np.asarray(X_meas, float).reshape(-1, 4, 4)
+        angles = euler_from_matrix(X[:, :3, :3], check_sequence(seq))
+        if meas_angles is None:
+            meas_angles = euler_from_matrix(X_meas[:, :3, :3], seq)
         return euler_errors(X, X_meas, seq, pred_angles=angles, meas_angles=meas_angles), angles
 
     # ------------------------------------------------------------------ a plant realises it
