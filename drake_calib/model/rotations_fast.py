@@ -14,11 +14,14 @@ A test compares every function with the scipy / poses.py path it replaces.
 """
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 GIMBAL_COS = 1e-6   # |cos(middle angle)| below this: scipy's gimbal-lock convention applies
 
 
+@functools.lru_cache(maxsize=None)
 def _intrinsic(seq: str):
     """(i, j, k, sign, reversed) of a Tait–Bryan sequence as an intrinsic one; None for a
     proper Euler sequence. ``reversed``: extrinsic, angles listed in the opposite order."""
