@@ -27,6 +27,7 @@ import time
 
 import numpy as np
 
+from drake_calib.blas import ONE_THREAD_BLAS
 from drake_calib.errors import CalibrationError, InputError
 from drake_calib.estimation.identifiability import analyze, format_combination, numerical_rank
 from drake_calib.estimation.problem import CalibrationProblem
@@ -58,17 +59,10 @@ def _structural_rank(problem, samples, seed):
     return numerical_rank(np.linalg.svd(Jf / np.where(norms > 0, norms, 1.0), compute_uv=False))
 
 
-_BLAS = None
-
-
 def _single_threaded_blas():
     """BLAS limited to one thread: the matrices here are tall and thin (6N × ≤ 50), where
     OpenBLAS threads cost more than they give (measured 3–10× slower on 2 busy cores)."""
-    global _BLAS
-    if _BLAS is None:
-        from threadpoolctl import ThreadpoolController
-        _BLAS = ThreadpoolController()
-    return _BLAS.limit(limits=1, user_api="blas")
+    return ONE_THREAD_BLAS
 
 
 def identify(problem: CalibrationProblem, *, method: str = "lm", split: str = "subset",
