@@ -18,7 +18,12 @@ SEQS = ["XYZ", "xyz", "ZYX", "zyx", "ZYZ"]
 def test_euler_round_trip(a, seq):
     R = poses.euler_to_matrix(a, seq)
     R2 = poses.euler_to_matrix(poses.matrix_to_euler(R, seq), seq)
-    assert np.allclose(R, R2, atol=1e-9)
+    # within 1e-7 rad of gimbal lock scipy sets the third angle to 0 and keeps the middle one:
+    # exact only to O(middle angle) there (hypothesis found ZYZ [0, 1e-9, 2]: 2e-9)
+    assert np.allclose(R, R2, atol=1e-6)
+    middle = poses.matrix_to_euler(R, seq)[1]
+    if (abs(np.sin(middle)) if seq == "ZYZ" else abs(np.cos(middle))) > 1e-6:   # away from it
+        assert np.allclose(R, R2, atol=1e-9)
 
 
 def test_intrinsic_xyz_is_rx_ry_rz():
