@@ -99,3 +99,52 @@ def test_single_pose_residual_matches_batch(w):
     Y = poses.make_pose(poses.exp_so3([0.01, -0.02, 0.03]), [0.0, 0.0, 0.0])
     assert np.allclose(poses.pose_residual_single(X, Y), poses.pose_residual(X[None], Y[None])[0],
                        atol=1e-9)
+
+
+# --- the numpy rotation conversions against scipy's Rotation (the oracle they replace) --------
+SEQUENCES = [a + b + c for a in "xyz" for b in "xyz" for c in "xyz" if a != b and b != c]
+
+
+@pytest.mark.parametrize("seq", SEQUENCES + [s.upper() for s in SEQUENCES])
+def test_euler_conversions_match_scipy(seq):
+    from drake_calib.model.poses import euler_to_matrix, matrix_to_euler
+    rng = np.random.default_rng(7)
+    angles = rng.uniform(-np.pi, np.pi, (200, 3))
+    angles[:, 1] = rng.uniform(-np.pi / 2, np.pi / 2, 200) if seq[0].lower() != seq[2].lower() \
+        else rng.uniform(0, np.pi, 200)
+    R = Rotation.from_euler(seq, angles).as_matrix()
+    np.testing.assert_allclose(euler_to_matrix(angles, seq), R, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(euler_to_matrix(angles[0], seq), R[0], rtol=0, atol=1e-15)
+    # at and near gimbal lock too (scipy's choice: third angle zero; its warning silenced)
+    lock = angles.copy()[:20]
+    lock[:, 1] = (np.pi / 2 if seq[0].lower() != seq[2].lower() else 0.0) + \
+        np.r_[np.zeros(10), rng.uniform(-1e-6, 1e-6, 10)]
+    M = np.concatenate([R, Rotation.from_euler(seq, lock).as_matrix()])
+    with np.errstate(all="ignore"), pytest.warns(UserWarning):
+        want = Rotation.from_matrix(M).as_euler(seq)
+    np.testing.assert_allclose(matrix_to_euler(M, seq), want, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(matrix_to_euler(M[0], seq), want[0], rtol=0, atol=1e-12)
+
+
+def test_rotvec_and_quaternion_conversions_match_scipy():
+    from drake_calib.model.poses import exp_so3, log_so3, matrix_to_quat, quat_to_matrix
+    rng = np.random.default_rng(3)
+    R = Rotation.random(300, random_state=3)
+    M = R.as_matrix()
+    M_noisy = M + rng.normal(0, 1e-9, M.shape)          # not orthogonal to 1e-12: SVD first
+    w = np.concatenate([R.as_rotvec(), rng.normal(0, 1e-4, (20, 3)), np.zeros((1, 3)),
+                        [[np.pi, 0, 0], [0, -np.pi, 0]]])
+    np.testing.assert_allclose(exp_so3(w), Rotation.from_rotvec(w).as_matrix(), atol=1e-15)
+    for m in (M, M_noisy, Rotation.from_rotvec(w).as_matrix()):
+        np.testing.assert_allclose(log_so3(m), Rotation.from_matrix(m).as_rotvec(), atol=1e-14)
+        q = Rotation.from_matrix(m).as_quat()[..., [3, 0, 1, 2]]
+        np.testing.assert_allclose(matrix_to_quat(m), np.where(q[..., :1] < 0, -q, q),
+                                   atol=1e-15)
+    q = rng.normal(size=(50, 4))
+    np.testing.assert_allclose(quat_to_matrix(q),
+                               Rotation.from_quat(q[:, [1, 2, 3, 0]]).as_matrix(), atol=1e-15)
+    np.testing.assert_allclose(log_so3(M[0]), R[0].as_rotvec(), atol=1e-15)
+    with pytest.raises(ValueError):
+        log_so3(-np.eye(3))
+    with pytest.raises(ValueError):
+        quat_to_matrix(np.zeros(4))

@@ -18,7 +18,6 @@ import dataclasses
 import functools
 
 import numpy as np
-import scipy.linalg
 
 RANK_TOL = 1e-5  # singular values below RANK_TOL · σ_max count as zero
 COEF_TOL = 1e-3  # combination coefficients below this (relative) are dropped when printed
@@ -218,7 +217,7 @@ def analyze(J: np.ndarray, names: list[str], free=None, rank_tol: float = RANK_T
     if priority is None:
         priority = [2 if n.startswith("base_") else 1 if n.startswith("marker_") else 0 for n in names]
     tie = 1.0 + 1e-6 * np.asarray(priority, float)[cols]
-    _, _, piv = scipy.linalg.qr(Rn * tie, mode="economic", pivoting=True)
+    piv = qr_pivots(Rn * tie)
     chosen = np.sort(piv[:rank])
     identifiable = np.zeros(P, bool)
     identifiable[cols[chosen]] = True
@@ -226,6 +225,80 @@ def analyze(J: np.ndarray, names: list[str], free=None, rank_tol: float = RANK_T
         names=list(names), singular_values=s, rank=rank, free=free, identifiable=identifiable,
         condition_number=float(s[0] / s[rank - 1]) if rank else float("inf"),
         null_basis=null, subset_gram=Jf[:, chosen].T @ Jf[:, chosen], rows=J.shape[0])
+
+
+def qr_pivots(A: np.ndarray) -> np.ndarray:
+    """The column order of the column-pivoted QR of A, as ``scipy.linalg.qr(A, pivoting=True)``
+    returns it — LAPACK's ``dgeqp3`` from the library scipy ships, called directly so that the
+    ``scipy.linalg`` package (≈ 0.1 s of imports, a third of a ``calibrate`` run) is not
+    imported by every fit. Exactly tied columns (d2/d3 of parallel joints) are split by that
+    library's rounding, so the same library is used; without it, scipy.linalg itself."""
+    lapack = _scipy_lapack()
+    if lapack is None:
+        import scipy.linalg
+        return scipy.linalg.qr(A, mode="economic", pivoting=True)[2]
+    import ctypes
+    a = np.array(A, dtype=np.float64, order="F")
+    m, n = a.shape
+    if m == 0 or n == 0:
+        return np.arange(n)
+    c_int = ctypes.c_int
+    jpvt = np.zeros(n, np.int32)
+    tau = np.zeros(min(m, n))
+    info, M, N, LDA = c_int(0), c_int(m), c_int(n), c_int(max(1, m))
+    query = np.zeros(1)
+    ptr = ctypes.c_void_p
+    lapack(ctypes.byref(M), ctypes.byref(N), ptr(a.ctypes.data), ctypes.byref(LDA),
+           ptr(jpvt.ctypes.data), ptr(tau.ctypes.data), ptr(query.ctypes.data),
+           ctypes.byref(c_int(-1)), ctypes.byref(info))
+    work = np.zeros(max(1, int(query[0])))
+    lapack(ctypes.byref(M), ctypes.byref(N), ptr(a.ctypes.data), ctypes.byref(LDA),
+           ptr(jpvt.ctypes.data), ptr(tau.ctypes.data), ptr(work.ctypes.data),
+           ctypes.byref(c_int(work.size)), ctypes.byref(info))
+    if info.value != 0:
+        import scipy.linalg
+        return scipy.linalg.qr(A, mode="economic", pivoting=True)[2]
+    return jpvt.astype(np.intp) - 1
+
+
+_LAPACK: list = []
+
+
+def _scipy_lapack():
+    """``dgeqp3`` of the OpenBLAS in scipy's wheel (``scipy.libs/libscipy_openblas*.so``, LP64:
+    the library ``scipy.linalg`` calls), loaded with ctypes once; None when scipy was installed
+    otherwise (conda, a distribution package) — then scipy.linalg is used."""
+    if not _LAPACK:
+        func = None
+        try:
+            import ctypes
+            import glob
+            import importlib.util
+            import os
+            spec = importlib.util.find_spec("scipy")
+            if spec is not None and spec.origin:
+                libs = os.path.join(os.path.dirname(os.path.dirname(spec.origin)), "scipy.libs")
+                for path in sorted(glob.glob(os.path.join(libs, "libscipy_openblas-*.so"))):
+                    lib = ctypes.CDLL(path)
+                    func = getattr(lib, "scipy_dgeqp3_", None)
+                    if func is not None:
+                        func.restype = None
+                        break
+        except (OSError, ImportError, AttributeError, ValueError):
+            func = None
+        _LAPACK.append(func)
+    return _LAPACK[0]
+
+
+def null_space(A: np.ndarray) -> np.ndarray:
+    """Orthonormal basis of the null space of A (``scipy.linalg.null_space``'s rule: singular
+    values ≤ max(M, N)·eps·σ_max count as zero), in numpy."""
+    u, s, vh = np.linalg.svd(A, full_matrices=True)
+    M, N = u.shape[0], vh.shape[1]
+    rcond = np.finfo(s.dtype).eps * max(M, N)
+    tol = np.amax(s, initial=0.0) * rcond
+    num = np.sum(s > tol, dtype=int)
+    return vh[num:, :].T.conj()
 
 
 def _readable(null: np.ndarray, free_names: list[str]) -> tuple[list[dict], list[dict]]:
@@ -250,7 +323,7 @@ def _readable(null: np.ndarray, free_names: list[str]) -> tuple[list[dict], list
         idx = sorted(g)
         Ng = R[:, idx]
         Ng = Ng[np.any(np.abs(Ng) > COEF_TOL, axis=1)]
-        comp = scipy.linalg.null_space(Ng)
+        comp = null_space(Ng)
         for v in _rref(comp.T):
             group_sums.append(_combo(v, [free_names[i] for i in idx]))
     return null_combos, group_sums

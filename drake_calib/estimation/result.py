@@ -180,9 +180,9 @@ def finish(method, status, message, problem, e, identified, iterations, cost0, i
 
 
 def chi2_ppf(p: float, dof) -> np.ndarray:
-    """The χ² quantile (scipy, imported when first needed)."""
-    import scipy.stats
-    return scipy.stats.chi2.ppf(p, dof)
+    """The χ² quantile (:mod:`drake_calib.estimation.chi2`: scipy.stats is not imported)."""
+    from drake_calib.estimation.chi2 import chi2_ppf as ppf
+    return ppf(p, dof)
 
 
 def predicted_tool_std(model: KinematicModel, covariance: np.ndarray, q, e) -> np.ndarray:

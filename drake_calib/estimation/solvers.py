@@ -67,6 +67,9 @@ def _single_threaded_blas():
     global _BLAS
     if _BLAS is None:
         from threadpoolctl import ThreadpoolController
+
+        from drake_calib.estimation.identifiability import _scipy_lapack
+        _scipy_lapack()        # load scipy's LAPACK (the pivoted QR) first, so it is limited too
         _BLAS = ThreadpoolController()
     return _BLAS.limit(limits=1, user_api="blas")
 
@@ -158,16 +161,16 @@ def _identify(problem, method, split, loss, loss_threshold, e0, max_iterations):
 def _robust_weights(problem, e, loss, threshold):
     """Per-configuration weights from the χ² statistic of each configuration's whitened rows,
     scaled by the median (robust to the outliers themselves) for the typical number of rows."""
-    import scipy.stats
+    from drake_calib.estimation.chi2 import chi2_median, chi2_ppf
 
     d2 = np.sum(problem.whitened_residuals(e) ** 2, axis=1)
     rows = max(int(np.median(problem.mask.sum(axis=1))), 1)
-    s2 = max(np.median(d2) / scipy.stats.chi2.median(rows), 1e-12)
+    s2 = max(np.median(d2) / chi2_median(rows), 1e-12)
     u = np.sqrt(d2 / s2)
     c = threshold if threshold is not None else {
-        "huber": np.sqrt(scipy.stats.chi2.ppf(0.99, rows)),
-        "cauchy": np.sqrt(scipy.stats.chi2.ppf(0.99, rows)),
-        "reject": np.sqrt(scipy.stats.chi2.ppf(0.999, rows))}[loss]
+        "huber": np.sqrt(chi2_ppf(0.99, rows)),
+        "cauchy": np.sqrt(chi2_ppf(0.99, rows)),
+        "reject": np.sqrt(chi2_ppf(0.999, rows))}[loss]
     if loss == "huber":
         return np.where(u <= c, 1.0, c / u)
     if loss == "cauchy":

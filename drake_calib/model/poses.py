@@ -14,10 +14,8 @@ Conventions (stated once, used everywhere):
 from __future__ import annotations
 
 import math
-import warnings
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from drake_calib.errors import InputError
 
@@ -34,27 +32,29 @@ def check_sequence(seq: str) -> str:
 
 def euler_to_matrix(angles, seq: str = "XYZ") -> np.ndarray:
     """Rotation matrices (…, 3, 3) from Euler angles (…, 3) in rad."""
-    return Rotation.from_euler(check_sequence(seq), np.asarray(angles, float)).as_matrix()
+    return _matrix_from_quat(_quat_from_euler(check_sequence(seq), np.asarray(angles, float)))
 
 
 def matrix_to_euler(R, seq: str = "XYZ") -> np.ndarray:
     """Euler angles (…, 3) in rad from rotation matrices (…, 3, 3). At gimbal lock the third
-    angle is set to zero (scipy's choice; its warning is silenced because callers that care, the
-    Euler residual, check the distance to the lock themselves: ``pipeline.gimbal_margin_deg``)."""
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message="Gimbal lock detected")
-        return Rotation.from_matrix(np.asarray(R, float)).as_euler(check_sequence(seq))
+    angle is set to zero (scipy's choice; no warning: callers that care, the Euler residual,
+    check the distance to the lock themselves: ``pipeline.gimbal_margin_deg``)."""
+    seq = check_sequence(seq)
+    return _euler_from_quat(_quat_from_matrix(np.asarray(R, float)), seq)
 
 
 def quat_to_matrix(wxyz) -> np.ndarray:
     """Rotation matrices from scalar-first quaternions (…, 4); normalised first."""
-    q = np.asarray(wxyz, float)
-    return Rotation.from_quat(q[..., [1, 2, 3, 0]]).as_matrix()
+    q = np.asarray(wxyz, float)[..., [1, 2, 3, 0]]
+    norm = np.linalg.norm(q, axis=-1, keepdims=True)
+    if np.any(norm == 0):
+        raise ValueError("Found zero norm quaternions in `quat`.")
+    return _matrix_from_quat(q / norm)
 
 
 def matrix_to_quat(R) -> np.ndarray:
     """Scalar-first quaternions (…, 4) with w ≥ 0."""
-    xyzw = Rotation.from_matrix(np.asarray(R, float)).as_quat()
+    xyzw = _quat_from_matrix(np.asarray(R, float))
     wxyz = xyzw[..., [3, 0, 1, 2]]
     return np.where(wxyz[..., :1] < 0, -wxyz, wxyz)
 
@@ -71,12 +71,12 @@ def skew(v) -> np.ndarray:
 
 def exp_so3(w) -> np.ndarray:
     """Rotation matrices from rotation vectors (…, 3)."""
-    return Rotation.from_rotvec(np.asarray(w, float)).as_matrix()
+    return _matrix_from_quat(_quat_from_rotvec(np.asarray(w, float)))
 
 
 def log_so3(R) -> np.ndarray:
     """Rotation vectors (…, 3) of rotation matrices; the angle lies in [0, π]."""
-    return Rotation.from_matrix(np.asarray(R, float)).as_rotvec()
+    return _rotvec_from_quat(_quat_from_matrix(np.asarray(R, float)))
 
 
 def inv_left_jacobian_so3(w) -> np.ndarray:
@@ -98,12 +98,12 @@ def euler_rate_matrix(angles, seq: str = "XYZ") -> np.ndarray:
     a = np.atleast_2d(np.asarray(angles, float))
     axes = [np.eye(3)["xyz".index(c)] for c in seq.lower()]
     if seq.isupper():   # R = R1(a1) R2(a2) R3(a3): ω = u1 ȧ1 + R1 u2 ȧ2 + R1 R2 u3 ȧ3
-        R1 = Rotation.from_rotvec(a[:, :1] * axes[0]).as_matrix()
-        R12 = R1 @ Rotation.from_rotvec(a[:, 1:2] * axes[1]).as_matrix()
+        R1 = exp_so3(a[:, :1] * axes[0])
+        R12 = R1 @ exp_so3(a[:, 1:2] * axes[1])
         cols = [np.broadcast_to(axes[0], a.shape), R1 @ axes[1], R12 @ axes[2]]
     else:               # R = R3(a3) R2(a2) R1(a1): ω = u3 ȧ3 + R3 u2 ȧ2 + R3 R2 u1 ȧ1
-        R3 = Rotation.from_rotvec(a[:, 2:3] * axes[2]).as_matrix()
-        R32 = R3 @ Rotation.from_rotvec(a[:, 1:2] * axes[1]).as_matrix()
+        R3 = exp_so3(a[:, 2:3] * axes[2])
+        R32 = R3 @ exp_so3(a[:, 1:2] * axes[1])
         cols = [R32 @ axes[0], R3 @ axes[1], np.broadcast_to(axes[2], a.shape)]
     return np.stack(cols, axis=-1)
 
@@ -208,3 +208,138 @@ def error_stats(X_pred, X_meas, seq: str = "XYZ") -> dict:
     return {"mean_abs": [float(v) for v in mean_abs],
             "position_mm": norm_stats(np.linalg.norm(r[:, :3], axis=1) * 1e3),
             "angle_deg": norm_stats(np.degrees(np.linalg.norm(r[:, 3:], axis=1)))}
+
+
+# --- Rotation conversions in numpy (scipy's algorithms, without importing scipy.spatial: its
+# package import costs ~0.2 s, a third of a `calibrate` run). scipy's Rotation is the test oracle
+# (tests/test_poses.py): the results agree to a few ulp.
+
+def _quat_from_matrix(R: np.ndarray) -> np.ndarray:
+    """(…, 4) unit quaternions, scalar last, of rotation matrices (…, 3, 3); a matrix that is not
+    orthogonal to 1e-12 is replaced by the nearest one (SVD) first, as scipy does."""
+    if R.shape[-2:] != (3, 3):
+        raise ValueError(f"Expected `matrix` to have shape (3, 3) or (N, 3, 3), got {R.shape}")
+    bad = np.linalg.det(R) <= 0
+    if np.any(bad):
+        raise ValueError("Non-positive determinant (left-handed or null coordinate frame) in "
+                         "rotation matrix")
+    ortho = np.all(np.abs(R @ np.swapaxes(R, -1, -2) - np.eye(3)) <= 1e-12, axis=(-2, -1))
+    if not np.all(ortho):
+        R = R.copy()
+        U, _, Vt = np.linalg.svd(R[~ortho], full_matrices=False)
+        R[~ortho] = U @ Vt
+    tr = R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2]
+    choice = np.argmax(np.stack([R[..., 0, 0], R[..., 1, 1], R[..., 2, 2], tr], axis=-1),
+                       axis=-1)[..., None]
+    cases = [
+        [1 - tr + 2 * R[..., 0, 0], R[..., 1, 0] + R[..., 0, 1], R[..., 2, 0] + R[..., 0, 2],
+         R[..., 2, 1] - R[..., 1, 2]],
+        [R[..., 1, 0] + R[..., 0, 1], 1 - tr + 2 * R[..., 1, 1], R[..., 2, 1] + R[..., 1, 2],
+         R[..., 0, 2] - R[..., 2, 0]],
+        [R[..., 2, 0] + R[..., 0, 2], R[..., 2, 1] + R[..., 1, 2], 1 - tr + 2 * R[..., 2, 2],
+         R[..., 1, 0] - R[..., 0, 1]],
+        [R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1],
+         1 + tr]]
+    quat = np.empty(R.shape[:-2] + (4,))
+    for i, c in enumerate(cases):
+        quat = np.where(choice == i, np.stack(c, axis=-1), quat)
+    return quat / np.linalg.norm(quat, axis=-1, keepdims=True)
+
+
+def _matrix_from_quat(quat: np.ndarray) -> np.ndarray:
+    """(…, 3, 3) rotation matrices of unit quaternions (…, 4), scalar last."""
+    x, y, z, w = quat[..., 0], quat[..., 1], quat[..., 2], quat[..., 3]
+    x2, y2, z2, w2 = x * x, y * y, z * z, w * w
+    xy, zw, xz, yw, yz, xw = x * y, z * w, x * z, y * w, y * z, x * w
+    return np.stack([x2 - y2 - z2 + w2, 2 * (xy - zw), 2 * (xz + yw),
+                     2 * (xy + zw), -x2 + y2 - z2 + w2, 2 * (yz - xw),
+                     2 * (xz - yw), 2 * (yz + xw), -x2 - y2 + z2 + w2],
+                    axis=-1).reshape(quat.shape[:-1] + (3, 3))
+
+
+def _compose_quat(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    cross = np.cross(p[..., :3], q[..., :3])
+    return np.stack([p[..., 3] * q[..., 0] + q[..., 3] * p[..., 0] + cross[..., 0],
+                     p[..., 3] * q[..., 1] + q[..., 3] * p[..., 1] + cross[..., 1],
+                     p[..., 3] * q[..., 2] + q[..., 3] * p[..., 2] + cross[..., 2],
+                     p[..., 3] * q[..., 3] - p[..., 0] * q[..., 0] - p[..., 1] * q[..., 1]
+                     - p[..., 2] * q[..., 2]], axis=-1)
+
+
+def _quat_from_euler(seq: str, angles: np.ndarray) -> np.ndarray:
+    angles = np.atleast_1d(angles)
+    if angles.shape[-1] != 3:
+        raise ValueError("Expected last dimension of `angles` to match number of sequence axes "
+                         f"specified, got {angles.shape[-1]}.")
+    intrinsic = seq.isupper()
+
+    def elementary(axis, angle):
+        quat = np.zeros(angle.shape + (4,))
+        quat[..., 3] = np.cos(angle / 2.0)
+        quat[..., axis] = np.sin(angle / 2.0)
+        return quat
+
+    axes = ["xyz".index(c) for c in seq.lower()]
+    quat = elementary(axes[0], angles[..., 0])
+    for i in (1, 2):
+        qi = elementary(axes[i], angles[..., i])
+        quat = _compose_quat(quat, qi) if intrinsic else _compose_quat(qi, quat)
+    return quat
+
+
+def _euler_from_quat(quat: np.ndarray, seq: str) -> np.ndarray:
+    """scipy's ``as_euler`` (Bernardes & Viollet 2022); at gimbal lock the third angle is 0."""
+    extrinsic = seq.islower()
+    axes = ["xyz".index(c) for c in seq.lower()]
+    i, j, k = axes if extrinsic else axes[::-1]
+    symmetric = i == k
+    k = 3 - i - j if symmetric else k
+    sign = (i - j) * (j - k) * (k - i) // 2
+    if symmetric:
+        a, b, c, d = quat[..., 3], quat[..., i], quat[..., j], quat[..., k] * sign
+    else:
+        a = quat[..., 3] - quat[..., j]
+        b = quat[..., i] + quat[..., k] * sign
+        c = quat[..., j] + quat[..., 3]
+        d = quat[..., k] * sign - quat[..., i]
+    eps = 1e-7
+    half_sum, half_diff = np.arctan2(b, a), np.arctan2(d, c)
+    angles = np.zeros(a.shape + (3,))
+    angles[..., 1] = 2 * np.arctan2(np.hypot(c, d), np.hypot(a, b))
+    first, third = (0, 2) if extrinsic else (2, 0)
+    case1 = np.abs(angles[..., 1]) <= eps
+    case2 = np.abs(angles[..., 1] - np.pi) <= eps
+    case0 = ~(case1 | case2)
+    angles[..., 0] = np.where(case1, 2 * half_sum, 2 * half_diff * (-1 if extrinsic else 1))
+    angles[..., first] = np.where(case0, half_sum - half_diff, angles[..., first])
+    a3 = np.where(case0, half_sum + half_diff, angles[..., third])
+    if not symmetric:
+        a3 = a3 * sign
+        angles[..., 1] = angles[..., 1] - np.pi / 2
+    angles[..., third] = a3
+    return (angles + np.pi) % (2 * np.pi) - np.pi
+
+
+def _quat_from_rotvec(rotvec: np.ndarray) -> np.ndarray:
+    if rotvec.shape[-1] != 3:
+        raise ValueError(f"Expected `rot_vec` to have shape (..., 3), got {rotvec.shape}")
+    angle = np.linalg.norm(rotvec, axis=-1, keepdims=True)
+    small = angle <= 1e-3
+    angle2 = angle**2
+    scale = np.where(small, 0.5 - angle2 / 48 + angle2**2 / 3840,
+                     np.sin(angle / 2) / (angle + small))
+    return np.concatenate([rotvec * scale, np.cos(angle / 2)], axis=-1)
+
+
+def _rotvec_from_quat(quat: np.ndarray) -> np.ndarray:
+    w, x = quat[..., 3], quat[..., 0]
+    flip = (w < 0) | ((w == 0) & ((x < 0) | ((x == 0) & ((quat[..., 1] < 0) | (
+        (quat[..., 1] == 0) & (quat[..., 2] < 0))))))
+    quat = np.where(flip[..., None], -quat, quat)
+    angle = 2 * np.arctan2(np.linalg.norm(quat[..., :3], axis=-1, keepdims=True),
+                           quat[..., 3:4])
+    small = angle <= 1e-3
+    angle2 = angle**2
+    scale = np.where(small, 2 + angle2 / 12 + 7 * angle2**2 / 2880,
+                     angle / (np.sin(angle / 2.0) + small))
+    return scale * quat[..., :3]
