@@ -149,29 +149,69 @@ def _with_noise_of(problem, like):
                                sigma_position_per_m=like.sigma_position_per_m)
 
 
-def _prepare(setup: Setup, meas_all: Measurements, noise_from=None):
+class _Reuse:
+    """What the candidates and folds of one comparison share, computed once: each candidate's
+    nominal model (the fold set-ups differ from it only in the base), and the base pose X_MB
+    of every training set. The base fit uses the nominal model at zero errors, where the
+    compliance, harmonic and tracker-scale terms change nothing (they add 0·feature): the
+    candidates that differ only in those share one base fit per training set, bit for bit;
+    the others (complete, Hayati) get their own."""
+
+    def __init__(self):
+        self.models: dict = {}
+        self.bases: dict = {}
+
+    def prepare(self, setup: Setup, meas: Measurements, name: str, indices=None):
+        """``pipeline.prepare(setup, meas.subset(indices))`` with the reused parts."""
+        from drake_calib import pipeline
+        sub = meas if indices is None else meas.subset(indices)
+        if name not in self.models:
+            self.models[name] = pipeline.nominal_model(setup)
+        model = self.models[name]
+        key = (None if indices is None else np.asarray(indices).tobytes(), repr(setup.base),
+               setup.estimation.use_rotation, _base_signature(setup))
+        if key not in self.bases:
+            self.bases[key] = pipeline.base_pose(setup, model, sub)
+        X_MB, how = self.bases[key]
+        return make_problem(setup, model.with_frames(X_MB=X_MB), sub), how
+
+
+def _base_signature(setup: Setup) -> tuple:
+    """The terms that can change the nominal model's arithmetic at zero errors (the rest add
+    0·feature, exactly nothing)."""
+    return tuple(repr(t) for t in setup.terms
+                 if not isinstance(t, (Compliance, Harmonics, TrackerScale)))
+
+
+def _prepare(setup: Setup, meas_all: Measurements, noise_from=None, reuse=None, name=None):
     """Per-fold problem builder: refit X_MB on the training poses when the set-up fits it; with
     ``noise_from``, the noise levels estimated on all poses."""
     def prepare_fold(sub_problem, train_indices):
         if setup.base is not None and setup.base.from_measurements is None:
             return sub_problem
-        train = meas_all.subset(train_indices)
-        fold = prepare(_fold_setup(setup, train), train)[0]
+        if reuse is None:
+            train = meas_all.subset(train_indices)
+            fold = prepare(_fold_setup(setup, train), train)[0]
+        else:
+            fold_setup = _fold_setup(setup, meas_all.subset(train_indices))
+            fold = reuse.prepare(fold_setup, meas_all, name, train_indices)[0]
         return fold if noise_from is None else _with_noise_of(fold, noise_from)
     return prepare_fold
 
 
 def evaluate_candidate(setup: Setup, meas: Measurements, name: str, *, k=None, folds=None,
-                       seed=0):
+                       seed=0, reuse=None):
     """Candidate ``name`` on ``meas``: its fit on all poses (noise levels estimated there when
     the set-up says ``auto``) and its cross-validation. Returns (cv, calibration, the problem
-    with the noise levels used)."""
+    with the noise levels used). ``reuse``: a :class:`_Reuse` shared with other candidates of
+    the same comparison (the same numbers, fewer base fits)."""
     s = apply_candidate(setup, name)
-    problem, how = prepare(s, meas)
+    problem, how = prepare(s, meas) if reuse is None else reuse.prepare(s, meas, name)
     problem, res, noise = fit_with_noise(s, problem)
     cal = calibration(s, problem, res, base_method=how, measurements=meas.source, noise=noise)
     cv = cross_validate(problem, k=k, folds=folds, seed=seed,
-                        prepare=_prepare(s, meas, problem if noise is not None else None),
+                        prepare=_prepare(s, meas, problem if noise is not None else None,
+                                         reuse, name),
                         fit=lambda p: identify_setup(s, p))
     return cv, cal, problem
 
@@ -227,10 +267,12 @@ def compare_candidates(setup: Setup, meas: Measurements, *, k=None, folds=None, 
     for n in names:
         parse_candidate(n)
     results, cvs = [], {}
+    reuse = _Reuse()
     for n in names:
         if progress:
             progress(f"cross-validating {n} …")
-        cv, cal, problem = evaluate_candidate(setup, meas, n, k=k, folds=folds, seed=seed)
+        cv, cal, problem = evaluate_candidate(setup, meas, n, k=k, folds=folds, seed=seed,
+                                              reuse=reuse)
         cvs[n] = cv
         res = cal.result
         entry = {"name": n, "parameters": cal.model.num_parameters,

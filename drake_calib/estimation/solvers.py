@@ -42,8 +42,30 @@ def structural_rank(problem: CalibrationProblem, samples: int = 60, seed: int = 
     key = (samples, seed, problem.free.tobytes())
     cache = problem.model.__dict__.setdefault("_structural_rank_cache", {})
     if key not in cache:
-        cache[key] = _structural_rank(problem, samples, seed)
+        shared = problem.model.geometry.__dict__.setdefault("_structural_rank_cache", {})
+        skey = key + _structure_key(problem)
+        if skey not in shared:
+            if len(shared) > 256:
+                shared.clear()
+            shared[skey] = _structural_rank(problem, samples, seed)
+        cache[key] = shared[skey]
     return cache[key]
+
+
+def _structure_key(problem: CalibrationProblem) -> tuple:
+    """What the structural rank depends on besides the robot (the cache lives on its geometry,
+    shared by every model of it): terms, tool, residual and noise model — not the nominal base
+    pose X_MB, which only rotates and moves the measured frames rigidly (the rank of the free
+    columns is invariant; each cross-validation fold refits X_MB, and recomputing the same rank
+    per fold was a fifth of ``--model auto``)."""
+    m = problem.model
+    tool = m.tool
+    tool_key = (tool.X_ER.tobytes() if hasattr(tool, "X_ER") else
+                (tuple(tool.names), np.asarray(tool.p_E).tobytes()))
+    return (repr(m.spec.terms), tool_key, m.num_parameters, problem.observation.kind,
+            problem.rotation_residual, problem.euler, repr(problem.sigma_position),
+            repr(problem.sigma_rotation), float(problem.sigma_position_per_m),
+            problem.noise_frame, bool(problem.trust_rotation))
 
 
 def _structural_rank(problem, samples, seed):
