@@ -36,6 +36,7 @@ reported as a cross-check: within one structure it ranks the rungs without any h
 from __future__ import annotations
 
 import dataclasses
+import os
 import re
 
 import numpy as np
@@ -256,33 +257,28 @@ def _prior_text(setup: Setup) -> str | None:
 
 
 def compare_candidates(setup: Setup, meas: Measurements, *, k=None, folds=None, candidates=None,
-                       progress=None, seed=0, calibration_fit: bool = True) -> dict:
+                       progress=None, seed=0, calibration_fit: bool = True,
+                       jobs: int = 1) -> dict:
     """Cross-validated held-out errors of each candidate (``k`` folds, leave-one-out by default,
     or the user's ``folds``), its effective number of parameters, the paired comparisons with
     the geometric model and with the best, the choice, and — with ``calibration_fit`` — each
-    candidate's fit on all poses with its noise floor."""
+    candidate's fit on all poses with its noise floor. ``jobs`` > 1 evaluates the candidates in
+    that many worker processes (:mod:`drake_calib.parallel`): the same numbers."""
     names = list(candidates or default_candidates(setup))
     if "geometric" not in names:
         names.insert(0, "geometric")
     for n in names:
         parse_candidate(n)
-    results, cvs = [], {}
-    reuse = _Reuse()
-    for n in names:
-        if progress:
-            progress(f"cross-validating {n} …")
-        cv, cal, problem = evaluate_candidate(setup, meas, n, k=k, folds=folds, seed=seed,
-                                              reuse=reuse)
-        cvs[n] = cv
-        res = cal.result
-        entry = {"name": n, "parameters": cal.model.num_parameters,
-                 "effective_parameters": float(res.effective_parameters),
-                 "prior": _prior_text(cal.setup), **cv.to_dict()}
-        if res.prior_sigma is not None and np.isfinite(res.prior_sigma).any():
-            entry["log_evidence"] = log_evidence(problem, res)
-        if calibration_fit:
-            entry["calibration"] = _fit_summary(cal, meas)
-        results.append(entry)
+    token = _next_token()
+    tasks = [(token, setup, meas, n, k, folds, seed, calibration_fit) for n in names]
+    say = (lambda i: progress(f"cross-validating {names[i]} …")) if progress else None
+    from drake_calib.parallel import run_tasks
+    try:
+        done = run_tasks(_candidate_task, tasks, jobs, progress=say)
+    finally:
+        _WORKER_REUSE.pop(token, None)
+    results = [entry for entry, _ in done]
+    cvs = {entry["name"]: cv for entry, cv in done}
     best = min(results, key=lambda e: e["position_mm"]["mean"])["name"]
     for entry in results:
         if entry["name"] != "geometric":
@@ -295,6 +291,36 @@ def compare_candidates(setup: Setup, meas: Measurements, *, k=None, folds=None, 
     scheme = ("user folds" if folds is not None else
               "leave-one-out" if k is None or k >= n else f"{k}-fold")
     return {"scheme": scheme, "candidates": results, "chosen": chosen, "reason": reason}
+
+
+#: Per process: the :class:`_Reuse` of each comparison running in it (a worker serves several
+#: candidates of one comparison; the token names the comparison).
+_WORKER_REUSE: dict = {}
+_TOKENS = iter(range(1, 2**62))
+
+
+def _next_token() -> tuple:
+    return (os.getpid(), next(_TOKENS))
+
+
+def _candidate_task(task) -> tuple[dict, CrossValidation]:
+    """One candidate of :func:`compare_candidates`: its entry (plain values) and its folds'
+    errors. Runs in the calling process or in a worker."""
+    token, setup, meas, n, k, folds, seed, calibration_fit = task
+    if token not in _WORKER_REUSE:
+        _WORKER_REUSE.clear()          # a worker of an earlier comparison: forget it
+        _WORKER_REUSE[token] = _Reuse()
+    cv, cal, problem = evaluate_candidate(setup, meas, n, k=k, folds=folds, seed=seed,
+                                          reuse=_WORKER_REUSE[token])
+    res = cal.result
+    entry = {"name": n, "parameters": cal.model.num_parameters,
+             "effective_parameters": float(res.effective_parameters),
+             "prior": _prior_text(cal.setup), **cv.to_dict()}
+    if res.prior_sigma is not None and np.isfinite(res.prior_sigma).any():
+        entry["log_evidence"] = log_evidence(problem, res)
+    if calibration_fit:
+        entry["calibration"] = _fit_summary(cal, meas)
+    return entry, cv
 
 
 def _mark_evidence_choice(results: list[dict]) -> None:
@@ -332,42 +358,37 @@ def choose(results: list[dict]) -> tuple[str, str]:
 
 
 def select_model(setup: Setup, meas: Measurements, *, k=None, folds=None,
-                 progress=None) -> tuple[Setup, dict]:
+                 progress=None, jobs: int = 1) -> tuple[Setup, dict]:
     """Compare the candidates; the set-up with the chosen one's terms, and the comparison."""
     out = compare_candidates(setup, meas, k=k, folds=folds, progress=progress,
-                             calibration_fit=False)
+                             calibration_fit=False, jobs=jobs)
     return apply_candidate(setup, out["chosen"]), out
 
 
 def nested_cross_validate(setup: Setup, meas: Measurements, *, k=None, folds=None, inner_k=10,
-                          candidates=None, progress=None, seed=0) -> dict:
+                          candidates=None, progress=None, seed=0, jobs: int = 1) -> dict:
     """Held-out error of the whole procedure ``calibrate --model auto`` runs.
 
     Outer folds (leave-one-out when ``k`` is None, or the user's ``folds``) hold poses out of
     everything: on the remaining poses the candidates are compared by ``inner_k``-fold
     cross-validation, the chosen model is calibrated (the base pose refitted as the set-up says,
     noise levels estimated if it says ``auto``) and predicts the held-out poses. The result is
-    what a user should expect on poses the calibration never saw, selection included."""
-    from drake_calib.pipeline import calibrate
-
+    what a user should expect on poses the calibration never saw, selection included. ``jobs``
+    > 1 runs the outer folds in that many worker processes: the same numbers."""
     n = len(meas)
     pos, ang = np.full(n, np.nan), np.full(n, np.nan)
-    chosen, inner_schemes, converged = [], set(), 0
     outer = folds if folds is not None else fold_indices(n, k, seed)
-    for i, held in enumerate(outer):
-        if progress:
-            progress(f"nested cross-validation: outer fold {i + 1}/{len(outer)} …")
-        train = meas.subset(np.setdiff1d(np.arange(n), held))
-        s = _fold_setup(setup, train)
-        inner = compare_candidates(s, train, k=inner_k if inner_k < len(train) else None,
-                                   candidates=candidates, seed=seed, calibration_fit=False)
-        inner_schemes.add(inner["scheme"])
-        cal = calibrate(apply_candidate(s, inner["chosen"]), train)
-        converged += cal.result.status == "converged"
-        test = make_problem(cal.setup, cal.model, meas.subset(held))
-        p_err, a_err = test.errors(cal.e)
-        pos[held], ang[held] = p_err * 1e3, np.degrees(a_err)
-        chosen.append(inner["chosen"])
+    tasks = [(setup, meas, held, inner_k, candidates, seed) for held in outer]
+    say = ((lambda i: progress(f"nested cross-validation: outer fold {i + 1}/{len(outer)} …"))
+           if progress else None)
+    from drake_calib.parallel import run_tasks
+    done = run_tasks(_outer_fold_task, tasks, jobs, progress=say)
+    chosen, inner_schemes, converged = [], set(), 0
+    for held, (p_err, a_err, name, scheme, ok) in zip(outer, done):
+        pos[held], ang[held] = p_err, a_err
+        chosen.append(name)
+        inner_schemes.add(scheme)
+        converged += ok
     cv = CrossValidation(folds=len(outer), position_mm=pos, angle_deg=ang, converged=converged)
     names, counts = np.unique(chosen, return_counts=True)
     return {"scheme": ("user folds" if folds is not None else
@@ -375,3 +396,20 @@ def nested_cross_validate(setup: Setup, meas: Measurements, *, k=None, folds=Non
             "inner_scheme": " / ".join(sorted(inner_schemes)),
             **cv.to_dict(), "chosen_per_fold": chosen,
             "chosen_counts": {str(a): int(b) for a, b in zip(names, counts)}}
+
+
+def _outer_fold_task(task):
+    """One outer fold of :func:`nested_cross_validate`: selection and fit on its training
+    poses, the held-out errors (mm, deg), the choice, the inner scheme, converged or not."""
+    from drake_calib.pipeline import calibrate
+    setup, meas, held, inner_k, candidates, seed = task
+    n = len(meas)
+    train = meas.subset(np.setdiff1d(np.arange(n), held))
+    s = _fold_setup(setup, train)
+    inner = compare_candidates(s, train, k=inner_k if inner_k < len(train) else None,
+                               candidates=candidates, seed=seed, calibration_fit=False)
+    cal = calibrate(apply_candidate(s, inner["chosen"]), train)
+    test = make_problem(cal.setup, cal.model, meas.subset(held))
+    p_err, a_err = test.errors(cal.e)
+    return (p_err * 1e3, np.degrees(a_err), inner["chosen"], inner["scheme"],
+            cal.result.status == "converged")

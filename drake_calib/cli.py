@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 from drake_calib.cli_common import (Parser, add_debug_flag, euler_sequence, fold_count,
-                                    print_json, run_command)
+                                    positive_int, print_json, run_command)
 from drake_calib.errors import CalibrationError, InputError
 
 #: Cross-validation needs this many poses: every training set must identify the 28 directions
@@ -107,7 +107,7 @@ def cmd_calibrate(args) -> int:
         from drake_calib.candidates import select_model
         _check_crossval_size(meas, None)
         _progress("selecting the model by cross-validation on the calibration data …")
-        setup, choice = select_model(setup, meas, progress=_progress)
+        setup, choice = select_model(setup, meas, progress=_progress, jobs=_jobs(args))
         _progress(f"model chosen: {choice['chosen']} ({choice['reason']})")
     cal = calibrate(setup, meas, base_method=args.base)
     res = cal.result
@@ -196,6 +196,21 @@ def cmd_identifiability(args) -> int:
     return 0
 
 
+def _jobs(args) -> int:
+    """``--jobs``, or the cores this process may use."""
+    if getattr(args, "jobs", None):
+        return args.jobs
+    from drake_calib.parallel import default_jobs
+    return default_jobs()
+
+
+def _add_jobs_flag(sp) -> None:
+    sp.add_argument("--jobs", type=positive_int, default=None,
+                    help="worker processes for the cross-validation (candidates, outer folds); "
+                         "1 = none; the results are the same for any number (default: the "
+                         "number of cores this process may use)")
+
+
 def _check_crossval_size(meas, k) -> None:
     n = len(meas)
     if n < MIN_CROSSVAL_POSES:
@@ -227,12 +242,13 @@ def cmd_crossval(args) -> int:
         if args.inner_k is not None and args.inner_k > outer:
             raise InputError(f"--inner-k {args.inner_k}: more folds than the {outer} poses of an "
                              "outer training set")
+    jobs = _jobs(args)
     out = compare_candidates(setup, meas, k=args.k, folds=folds, candidates=names,
-                             progress=_progress)
+                             progress=_progress, jobs=jobs)
     if args.nested:
         out["nested"] = nested_cross_validate(setup, meas, k=args.k, folds=folds,
                                               inner_k=args.inner_k or 10, candidates=names,
-                                              progress=_progress)
+                                              progress=_progress, jobs=jobs)
     if args.json:
         print_json(out)
         return 0
@@ -386,6 +402,7 @@ def build_parser() -> Parser:
     c.add_argument("--model", default=None,
                    help="non-geometric terms: geometric | auto (chosen by cross-validation) | a "
                         "candidate name (see `crossval`); default: the set-up's terms")
+    _add_jobs_flag(c)
     c.add_argument("--allow-unconverged", action="store_true",
                    help="write the model file even if the identification did not converge")
     c.add_argument("--json", action="store_true",
@@ -420,6 +437,7 @@ def build_parser() -> Parser:
                    help="also the held-out error of selection + fit together (nested folds)")
     x.add_argument("--inner-k", type=fold_count, default=None,
                    help="folds of the selection inside each outer fold (default 10)")
+    _add_jobs_flag(x)
     x.add_argument("--json", action="store_true", help="print the result as one JSON document")
     x.set_defaults(func=cmd_crossval)
 

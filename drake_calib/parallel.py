@@ -1,0 +1,106 @@
+"""Independent tasks in worker processes: cross-validation's candidates and nested outer folds.
+
+``run_tasks(func, items, jobs)`` returns ``[func(item) for item in items]`` — the same list, in
+the same order, whatever ``jobs`` is. With ``jobs`` ≤ 1 (or one item) nothing is started. Else
+``jobs`` processes (never more than items) run the items, each a plain, picklable value (a
+set-up, measurements, names, index arrays: never a pydrake object) handed to a module-level
+``func``, so the design works with any start method. Workers are forked on Linux, where they
+start at once with everything already imported; elsewhere they are spawned (a fresh
+interpreter imports what ``func`` needs).
+
+Failures keep the command line's promises (README "Reliability"): an exception raised by a task
+(bad input, an identification that cannot be trusted, a bug) is raised again in the parent, so it
+is reported as the same one line with the same exit code as without workers; a worker that dies
+(killed, out of memory) becomes one error line; Ctrl-C stops the workers (they ignore SIGINT
+themselves, so no traceback comes from them) and exits 130 as before.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import sys
+import threading
+from typing import Callable, Sequence
+
+
+def default_jobs() -> int:
+    """The cores this process may run on (its CPU affinity; ``os.cpu_count()`` elsewhere)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+def _context():
+    import multiprocessing
+    if sys.platform.startswith("linux") and "fork" in multiprocessing.get_all_start_methods():
+        return multiprocessing.get_context("fork")
+    return multiprocessing.get_context("spawn")
+
+
+def _worker_init() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)   # Ctrl-C is the parent's to handle
+
+
+class WorkerDied(RuntimeError):
+    """A worker process ended without an answer (killed, out of memory)."""
+
+
+def run_tasks(func: Callable, items: Sequence, jobs: int = 1,
+              progress: Callable[[int], None] | None = None) -> list:
+    """``[func(item) for item in items]``, with up to ``jobs`` worker processes (module
+    docstring). ``progress(i)`` is called before item i starts (serial) or when its result
+    arrives (parallel, in order)."""
+    items = list(items)
+    jobs = min(int(jobs), len(items))
+    if jobs <= 1:
+        out = []
+        for i, item in enumerate(items):
+            if progress:
+                progress(i)
+            out.append(func(item))
+        return out
+    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures.process import BrokenProcessPool
+
+    main = threading.current_thread() is threading.main_thread()
+    # workers inherit the SIGINT disposition at fork: ignore it while they start
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=_context(),
+                               initializer=_worker_init)
+    try:
+        try:
+            futures = [pool.submit(func, item) for item in items]
+        finally:
+            if main:
+                signal.signal(signal.SIGINT, old)
+        out = []
+        for i, f in enumerate(futures):
+            try:
+                out.append(f.result())
+            except BrokenProcessPool:
+                raise WorkerDied("a worker process ended without an answer (killed or out of "
+                                 "memory?); rerun with --jobs 1") from None
+            if progress:
+                progress(i)
+        pool.shutdown(wait=True)
+        return out
+    except BaseException:
+        _stop(pool)
+        raise
+
+
+def _stop(pool) -> None:
+    """Cancel what has not started and end the workers now (an error or Ctrl-C in the parent)."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for p in procs:
+        try:
+            p.terminate()
+        except (OSError, AttributeError, ValueError):
+            pass
+    for p in procs:
+        try:
+            p.join(timeout=5)
+        except (OSError, AttributeError, ValueError, AssertionError):
+            pass
