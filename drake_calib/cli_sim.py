@@ -22,7 +22,11 @@ def cmd_campaign(args, progress) -> int:
     if scenario.output_csv:
         outputs.append(setup_path_for(scenario.output_csv))
     check_outputs(outputs)
-    out = run(scenario=scenario, progress=progress)
+    jobs = args.jobs
+    if jobs is None:
+        from drake_calib.parallel import default_jobs
+        jobs = default_jobs()
+    out = run(scenario=scenario, progress=progress, jobs=jobs)
     if args.json:
         print_json(out)
     else:
@@ -95,7 +99,11 @@ def cmd_insertion(args, progress) -> int:
     for folder in (scenario.figures_dir, scenario.meshcat_html):
         if folder:
             check_output_folder(folder)
-    out = run(scenario=scenario, progress=progress)
+    jobs = args.jobs
+    if jobs is None:
+        from drake_calib.parallel import default_jobs
+        jobs = default_jobs()
+    out = run(scenario=scenario, progress=progress, jobs=jobs)
     if args.json:
         print_json(out)
     else:
@@ -288,6 +296,10 @@ def add_commands(command, progress) -> None:
                    help="with --contact, tracker: the three arms (nominal, calibrated, guided by "
                         "the tracker) through the closed-loop Diagram (default: the scenario's, "
                         "none)")
+    i.add_argument("--jobs", type=positive_int, default=None,
+                   help="worker processes for the contact simulations (holes); 1 = none; the "
+                        "results are the same for any number (default: the number of cores "
+                        "this process may use)")
     i.add_argument("--json", action="store_true", help="print the result as one JSON document")
     i.set_defaults(func=lambda a: cmd_insertion(a, progress))
 

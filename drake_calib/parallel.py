@@ -46,19 +46,44 @@ class WorkerDied(RuntimeError):
     """A worker process ended without an answer (killed, out of memory)."""
 
 
+_SHARED: list = [None]
+
+
+def shared():
+    """The ``shared`` object of the :func:`run_tasks` call this task belongs to."""
+    return _SHARED[0]
+
+
 def run_tasks(func: Callable, items: Sequence, jobs: int = 1,
-              progress: Callable[[int], None] | None = None) -> list:
+              progress: Callable[[int], None] | None = None,
+              on_result: Callable[[int, object], None] | None = None, shared=None) -> list:
     """``[func(item) for item in items]``, with up to ``jobs`` worker processes (module
     docstring). ``progress(i)`` is called before item i starts (serial) or when its result
-    arrives (parallel, in order)."""
+    arrives (parallel, in order); ``on_result(i, result)`` after each result, in order.
+
+    ``shared``: an object the tasks read with :func:`shared` instead of receiving it (a built
+    Drake diagram, which does not pickle). Workers then must be forked (they inherit it); where
+    processes are not forked, the tasks run in this process."""
     items = list(items)
     jobs = min(int(jobs), len(items))
+    if shared is not None and _context().get_start_method() != "fork":
+        jobs = 1
+    _SHARED[0] = shared
+    try:
+        return _run(func, items, jobs, progress, on_result)
+    finally:
+        _SHARED[0] = None
+
+
+def _run(func, items, jobs, progress, on_result) -> list:
     if jobs <= 1:
         out = []
         for i, item in enumerate(items):
             if progress:
                 progress(i)
             out.append(func(item))
+            if on_result:
+                on_result(i, out[-1])
         return out
     from concurrent.futures import ProcessPoolExecutor
     from concurrent.futures.process import BrokenProcessPool
@@ -83,6 +108,8 @@ def run_tasks(func: Callable, items: Sequence, jobs: int = 1,
                                  "memory?); rerun with --jobs 1") from None
             if progress:
                 progress(i)
+            if on_result:
+                on_result(i, out[-1])
         pool.shutdown(wait=True)
         return out
     except BaseException:

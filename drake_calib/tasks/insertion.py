@@ -325,8 +325,9 @@ def _corrections(model, q_n, q_c) -> dict:
                                 "rot_deg": list(np.degrees(log_so3(X_c[:3, :3] @ X_n[:3, :3].T)))}}
 
 
-def run(*, scenario: Scenario, progress=None) -> dict:
-    """Teach, calibrate, plan with both models, evaluate every hole (and simulate contact)."""
+def run(*, scenario: Scenario, progress=None, jobs: int = 1) -> dict:
+    """Teach, calibrate, plan with both models, evaluate every hole (and simulate contact;
+    ``jobs`` > 1: the holes in that many worker processes, the same results)."""
     say, t_start, sc = progress or (lambda msg: None), time.perf_counter(), scenario
     validate_scenario(sc, "scenario")
     if sc.figures_dir:
@@ -363,7 +364,8 @@ def run(*, scenario: Scenario, progress=None) -> dict:
         arms.append("guided")
     elif sc.contact:
         from drake_calib.tasks.insertion_contact import run_contact
-        out.update(run_contact(model, e_true, e_models, X_WP, frames, plans, holes, sc, say))
+        out.update(run_contact(model, e_true, e_models, X_WP, frames, plans, holes, sc, say,
+                               jobs=jobs))
     out.update({f"failed_geometric_{k}": [e["hole"] for e in holes if not e[k]["fits_geometric"]]
                 for k in plans})
     if sc.contact:       # only the simulated holes: a contact list never holds a rule verdict

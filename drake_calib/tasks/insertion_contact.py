@@ -278,21 +278,26 @@ def _record(model, e_true, e_models, X_WP, frames, plans, hole, sc) -> list[tupl
     return pages
 
 
-def run_contact(model, e_true, e_models: dict, X_WP, frames, plans, holes, sc, say) -> dict:
+def run_contact(model, e_true, e_models: dict, X_WP, frames, plans, holes, sc, say,
+                jobs: int = 1) -> dict:
     """Simulate ``sc.contact_holes`` with every model of ``plans`` ({label: (targets, joints)});
-    updates the per-hole entries of ``holes`` in place and returns the timing summary."""
+    updates the per-hole entries of ``holes`` in place and returns the timing summary. ``jobs``
+    > 1 simulates the holes in that many forked worker processes, each with the diagram built
+    here (every insertion starts from a fresh Context: the same results)."""
+    from drake_calib.parallel import run_tasks
     wanted = {h for h in sc.contact_holes if ins.parse_hole(h)}   # checked by validate_scenario
     names = [h for h in ins.hole_names() if h in wanted]
     build = time.perf_counter()
     sim = InsertionSim(model, e_true, X_WP, sc.contact_config, holes=names)
     build = time.perf_counter() - build
-    sim_time = wall = 0.0
-    for entry in (e for e in holes if e["hole"] in names):
-        h = entry["hole"]
-        for label, (targets, joints) in plans.items():
-            t, q = approach_joints(model, e_models[label], targets[h], sim.X_RT, joints[h], sim.cfg)
-            r = sim.insert(t, q, frames[h])
-            sim_time, wall = sim_time + r["sim_time_s"], wall + r["wall_time_s"]
+    entries = [e for e in holes if e["hole"] in names]
+    totals = [0.0, 0.0]
+
+    def report(i, results):
+        entry, h = entries[i], entries[i]["hole"]
+        for label, r in results:
+            totals[0] += r["sim_time_s"]
+            totals[1] += r["wall_time_s"]
             entry[label].update({k: r[k] for k in ("peak_force_N", "peak_lateral_N",
                                                    "final_depth_mm", "free_depth_mm")})
             entry[label]["inserted_contact"] = r["inserted"]
@@ -300,6 +305,10 @@ def run_contact(model, e_true, e_models: dict, X_WP, frames, plans, holes, sc, s
                 say(f"warning: {h} {label}: {r['other_contacts']} contacts not involving the pin")
             say(f"{h} {label}: {'inserted' if r['inserted'] else 'FAILED'}, peak "
                 f"{r['peak_force_N']:.1f} N, depth {r['final_depth_mm']:.2f} mm")
+
+    run_tasks(_insert_hole, [e["hole"] for e in entries], jobs, on_result=report,
+              shared=(sim, model, e_models, frames, plans))
+    sim_time, wall = totals
     out = {"contact_holes": names, "real_time_factor": sim_time / wall if wall else None,
            "contact_sim_time_s": sim_time, "contact_wall_time_s": wall,
            "contact_build_time_s": build}
@@ -307,4 +316,19 @@ def run_contact(model, e_true, e_models: dict, X_WP, frames, plans, holes, sc, s
         worst = max(names, key=lambda h: next(e["nominal"]["misalignment_mm"] for e in holes
                                               if e["hole"] == h))
         out["meshcat_pages"] = _record(model, e_true, e_models, X_WP, frames, plans, worst, sc)
+    return out
+
+
+def _insert_hole(hole: str) -> list:
+    """Both models' insertions of ``hole`` (a task of :func:`run_contact`): [(label, result
+    without its log)]."""
+    from drake_calib.parallel import shared
+    sim, model, e_models, frames, plans = shared()
+    out = []
+    for label, (targets, joints) in plans.items():
+        t, q = approach_joints(model, e_models[label], targets[hole], sim.X_RT, joints[hole],
+                               sim.cfg)
+        r = sim.insert(t, q, frames[hole])
+        r.pop("log")
+        out.append((label, r))
     return out
