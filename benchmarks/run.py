@@ -36,6 +36,8 @@ def parse_args(argv=None):
     ap.add_argument("--no-profile", action="store_true",
                     help="skip the cProfile breakdown of the default path at the smallest N")
     ap.add_argument("--no-systems", action="store_true", help="skip campaign / insertion")
+    ap.add_argument("--no-commands", action="store_true",
+                    help="skip the whole-command timings (bench_commands.py, a few minutes)")
     ap.add_argument("--no-blas1", action="store_true",
                     help="skip the diagnostic 'lm [BLAS 1 thread]' row (OpenBLAS switched to one "
                          "thread at run time through ctypes, interleaved with the other methods)")
@@ -119,6 +121,13 @@ def main(argv=None) -> int:
         else:
             rows.append(bc.Row(f"{name} real-time factor", "", "not available", "—", "—", "",
                                res.get("reason", ""), res))
+
+    if not args.no_commands:                # whole commands as subprocesses (bench_commands.py)
+        import bench_commands
+        log("whole commands (subprocesses, interleaved with import numpy) …")
+        payload["commands"] = bench_commands.measure(quick=args.repeats < 3, log=log)
+        payload["command_targets"] = bench_commands.target_rows(payload["commands"])
+        rows += bench_commands.rows(payload["commands"])
 
     payload["blas"] = bc.blas_info()        # at the end: every OpenBLAS is loaded by now
     rss = bc.peak_rss_mib()

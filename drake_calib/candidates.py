@@ -38,6 +38,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import re
+import types
 
 import numpy as np
 
@@ -201,15 +202,18 @@ def _prepare(setup: Setup, meas_all: Measurements, noise_from=None, reuse=None, 
 
 
 def evaluate_candidate(setup: Setup, meas: Measurements, name: str, *, k=None, folds=None,
-                       seed=0, reuse=None):
+                       seed=0, reuse=None, record: bool = True):
     """Candidate ``name`` on ``meas``: its fit on all poses (noise levels estimated there when
     the set-up says ``auto``) and its cross-validation. Returns (cv, calibration, the problem
     with the noise levels used). ``reuse``: a :class:`_Reuse` shared with other candidates of
-    the same comparison (the same numbers, fewer base fits)."""
+    the same comparison (the same numbers, fewer base fits). ``record=False``: instead of the
+    Calibration (its model-file record: identifiability tables, per-axis residuals) only what
+    the comparison reads of it — ``model``, ``result``, ``setup``."""
     s = apply_candidate(setup, name)
     problem, how = prepare(s, meas) if reuse is None else reuse.prepare(s, meas, name)
     problem, res, noise = fit_with_noise(s, problem)
-    cal = calibration(s, problem, res, base_method=how, measurements=meas.source, noise=noise)
+    cal = (calibration(s, problem, res, base_method=how, measurements=meas.source, noise=noise)
+           if record else types.SimpleNamespace(model=problem.model, result=res, setup=s))
     cv = cross_validate(problem, k=k, folds=folds, seed=seed,
                         prepare=_prepare(s, meas, problem if noise is not None else None,
                                          reuse, name),
@@ -311,7 +315,7 @@ def _candidate_task(task) -> tuple[dict, CrossValidation]:
         _WORKER_REUSE.clear()          # a worker of an earlier comparison: forget it
         _WORKER_REUSE[token] = _Reuse()
     cv, cal, problem = evaluate_candidate(setup, meas, n, k=k, folds=folds, seed=seed,
-                                          reuse=_WORKER_REUSE[token])
+                                          reuse=_WORKER_REUSE[token], record=calibration_fit)
     res = cal.result
     entry = {"name": n, "parameters": cal.model.num_parameters,
              "effective_parameters": float(res.effective_parameters),
