@@ -22,11 +22,7 @@ def cmd_campaign(args, progress) -> int:
     if scenario.output_csv:
         outputs.append(setup_path_for(scenario.output_csv))
     check_outputs(outputs)
-    jobs = args.jobs
-    if jobs is None:
-        from drake_calib.parallel import default_jobs
-        jobs = default_jobs()
-    out = run(scenario=scenario, progress=progress, jobs=jobs)
+    out = run(scenario=scenario, progress=progress)
     if args.json:
         print_json(out)
     else:
