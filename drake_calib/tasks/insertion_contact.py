@@ -96,11 +96,12 @@ class GravityCompensation(LeafSystem):
     def __init__(self, plant, context):
         super().__init__()
         self._plant, self._context = plant, context
-        self.DeclareVectorInputPort("state", plant.num_multibody_states())
+        self._nq = plant.num_positions()
+        self._state = self.DeclareVectorInputPort("state", plant.num_multibody_states())
         self.DeclareVectorOutputPort("actuation", plant.num_actuators(), self._calc)
 
     def _calc(self, context, output):
-        q = self.get_input_port().Eval(context)[: self._plant.num_positions()]
+        q = self._state.Eval(context)[: self._nq]
         self._plant.SetPositions(self._context, q)
         output.SetFromVector(-self._plant.CalcGravityGeneralizedForces(self._context))
 
@@ -180,24 +181,46 @@ def add_contact_plant(builder, model: KinematicModel, e_true, X_WP, holes=None) 
 
 
 def contact_monitor(plant, pin, X_WH, log: list):
-    """A ``Simulator`` monitor appending, each step, (time, tip depth below the entrance of
-    ``X_WH`` (m), axial force on the pin (N, + = pushing it out), lateral force (N), number of
-    contacts not involving the pin) to ``log``."""
-    n_W, o_W, pin_index = X_WH[:3, 2], X_WH[:3, 3], pin.index()
+    """A ``Simulator`` monitor appending, each step, the raw values (time, pin origin in W
+    (3, m), net contact force on the pin (3, N), number of contacts not involving the pin) to
+    ``log``; :func:`monitor_log` turns them into the per-step table. The monitor runs every
+    step (~3300 per insertion) and was half of an insertion's wall time: it does only the
+    Drake calls in Python (plain floats, no numpy per contact) and leaves the arithmetic to one
+    vectorised pass afterwards (the same operations in the same order: the same numbers)."""
+    pin_index = pin.index()
+    port = plant.get_contact_results_output_port()
 
     def monitor(root):
         c = plant.GetMyContextFromRoot(root)
-        results, F, others = plant.get_contact_results_output_port().Eval(c), np.zeros(3), 0
+        results = port.Eval(c)
+        fx = fy = fz = 0.0
+        others = 0
         for k in range(results.num_point_pair_contacts()):
             info = results.point_pair_contact_info(k)
             sign = (info.bodyB_index() == pin_index) - (info.bodyA_index() == pin_index)
-            F, others = F + sign * info.contact_force(), others + (sign == 0)
-        p = plant.EvalBodyPoseInWorld(c, pin).translation()
-        f_axis = float(F @ n_W)
-        log.append((root.get_time(), -(p - o_W) @ n_W, f_axis,
-                    float(np.linalg.norm(F - f_axis * n_W)), others))
+            if sign:
+                f = info.contact_force().tolist()
+                fx, fy, fz = fx + sign * f[0], fy + sign * f[1], fz + sign * f[2]
+            else:
+                others += 1
+        px, py, pz = plant.EvalBodyPoseInWorld(c, pin).translation().tolist()
+        log.append((root.get_time(), px, py, pz, fx, fy, fz, others))
         return EventStatus.Succeeded()
     return monitor
+
+
+def monitor_log(log: list, X_WH) -> np.ndarray:
+    """(steps, 5) from a :func:`contact_monitor` log: time, tip depth below the entrance of
+    ``X_WH`` (m), axial force on the pin (N, + = pushing it out), lateral force (N), number of
+    contacts not involving the pin."""
+    n_W, o_W = X_WH[:3, 2], X_WH[:3, 3]
+    raw = np.array(log, float).reshape(-1, 8)
+    P, F = raw[:, 1:4], raw[:, 4:7]
+    # row by row as `(p − o) @ n` and `norm(v)` compute them (3-term sums, left to right)
+    depth = -((P - o_W) * n_W).sum(axis=1)
+    f_axis = (F * n_W).sum(axis=1)
+    V = F - f_axis[:, None] * n_W
+    return np.column_stack([raw[:, 0], depth, f_axis, np.sqrt((V * V).sum(axis=1)), raw[:, 7]])
 
 
 def verdict(L: np.ndarray, free: float, t_end: float, cfg) -> dict:
@@ -253,7 +276,7 @@ class InsertionSim:
         wall = time.perf_counter()
         simulator.AdvanceTo(float(t[-1]))
         wall = time.perf_counter() - wall
-        L = np.array(log)
+        L = monitor_log(log, X_WH)
         free = -((self.model.poses(q[-1], self.e_true)[0] @ self.X_RT)[:3, 3] - X_WH[:3, 3]) \
             @ X_WH[:3, 2]
         return {**verdict(L, free, float(t[-1]), cfg), "sim_time_s": float(t[-1]),

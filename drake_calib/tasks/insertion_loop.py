@@ -92,7 +92,7 @@ from drake_calib.tasks import insertion as ins
 from drake_calib.tasks.insertion import LoopConfig
 from drake_calib.tasks.ik import solve_ik
 from drake_calib.tasks.insertion_contact import (HOLD_AFTER_S, HOLD_BEFORE_S, add_contact_plant,
-                                                 contact_monitor, verdict)
+                                                 contact_monitor, monitor_log, verdict)
 
 ARMS = ("nominal", "calibrated", "guided")
 STATUS = {TRACKING: "tracking", HOLDING: "holding", REFUSED: "refused"}
@@ -308,7 +308,7 @@ class LoopInsertionSim:
         ik_valid = bool(self.ik.get_valid_output_port().Eval(ik_ctx)[0] > 0.5)
         simulator.AdvanceTo(program.path.end_time)
         wall = time.perf_counter() - wall
-        L = np.array(log)
+        L = monitor_log(log, X_WH)
         X_WR = self.model.poses(q_cmd, self.e_true)[0]
         free = -((X_WR @ self.X_RT)[:3, 3] - o_W) @ n_W
         before = L[:, 0] <= program.t_verdict + 1e-9
