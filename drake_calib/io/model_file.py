@@ -49,7 +49,29 @@ MAX_TRANSLATION_M = 1e3      # X_MB, X_ER translations
 
 
 def package_version(name: str) -> str:
-    """The installed version of a distribution (pydrake has no ``__version__``)."""
+    """The installed version of a distribution (pydrake has no ``__version__``): from the
+    ``<name>-*.dist-info/METADATA`` beside the package when there is one (no importlib.metadata
+    import and sys.path scan on every ``calibrate``), else importlib.metadata."""
+    import glob
+    import importlib.util
+    package = {"drake": "pydrake"}.get(name, name)
+    try:
+        spec = importlib.util.find_spec(package)
+        where = os.path.dirname(os.path.dirname(spec.origin)) if spec and spec.origin else None
+    except (ImportError, ValueError):
+        where = None
+    if where:
+        found = glob.glob(os.path.join(where, f"{glob.escape(name)}-*.dist-info", "METADATA"))
+        if len(found) == 1:
+            try:
+                with open(found[0], encoding="utf-8") as f:
+                    for line in f:
+                        if line.startswith("Version:"):
+                            return line.split(":", 1)[1].strip()
+                        if not line.strip():
+                            break
+            except OSError:
+                pass
     from importlib import metadata
     try:
         return metadata.version(name)
