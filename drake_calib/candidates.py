@@ -217,7 +217,7 @@ def evaluate_candidate(setup: Setup, meas: Measurements, name: str, *, k=None, f
     cv = cross_validate(problem, k=k, folds=folds, seed=seed,
                         prepare=_prepare(s, meas, problem if noise is not None else None,
                                          reuse, name),
-                        fit=lambda p: identify_setup(s, p))
+                        fit=lambda p: identify_setup(s, p, statistics=False))
     return cv, cal, problem
 
 

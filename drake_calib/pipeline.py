@@ -94,7 +94,8 @@ def base_pose(setup: Setup, model: KinematicModel, meas: Measurements,
     free = np.zeros(m.num_parameters, bool)
     free[m.parameters.group_indices("base")] = True
     res = identify(CalibrationProblem(m, meas.q, free=free, **meas.problem_data(),
-                                      trust_rotation=setup.estimation.use_rotation))
+                                      trust_rotation=setup.estimation.use_rotation),
+                   statistics=False)
     X_fit = X_MB @ frame_error_transform(res.e[m.parameters.group_indices("base")])
     return X_fit, f"fitted over all {len(meas)} poses (nominal kinematics)"
 
@@ -301,7 +302,7 @@ def fit_with_noise(setup: Setup, problem: CalibrationProblem, *, method: str | N
 
 
 def identify_setup(setup: Setup, problem: CalibrationProblem, *, method: str | None = None,
-                   split: str | None = None) -> IdentificationResult:
+                   split: str | None = None, statistics: bool = True) -> IdentificationResult:
     """The identification the set-up's estimation section asks for on ``problem``: its solver,
     split and loss — or, with ``estimation.constraints``, the identification program with them
     (SNOPT; ``method: snopt`` or IPOPT with ``--method``… only SNOPT/IPOPT solve programs)."""
@@ -313,4 +314,4 @@ def identify_setup(setup: Setup, problem: CalibrationProblem, *, method: str | N
                         method=method or est.method)
     return identify(problem, method=method or est.method, split=split or est.split,
                     loss=est.loss, loss_threshold=est.loss_threshold,
-                    max_iterations=est.max_iterations)
+                    max_iterations=est.max_iterations, statistics=statistics)

@@ -113,8 +113,9 @@ def test_euler_conversions_match_scipy(seq):
     angles[:, 1] = rng.uniform(-np.pi / 2, np.pi / 2, 200) if seq[0].lower() != seq[2].lower() \
         else rng.uniform(0, np.pi, 200)
     R = Rotation.from_euler(seq, angles).as_matrix()
-    np.testing.assert_allclose(euler_to_matrix(angles, seq), R, rtol=0, atol=1e-15)
-    np.testing.assert_allclose(euler_to_matrix(angles[0], seq), R[0], rtol=0, atol=1e-15)
+    # bit for bit: the fits downstream amplify a last-bit difference to ~1e-7
+    np.testing.assert_array_equal(euler_to_matrix(angles, seq), R)
+    np.testing.assert_array_equal(euler_to_matrix(angles[0], seq), R[0])
     # at and near gimbal lock too (scipy's choice: third angle zero; its warning silenced)
     lock = angles.copy()[:20]
     lock[:, 1] = (np.pi / 2 if seq[0].lower() != seq[2].lower() else 0.0) + \
@@ -122,8 +123,8 @@ def test_euler_conversions_match_scipy(seq):
     M = np.concatenate([R, Rotation.from_euler(seq, lock).as_matrix()])
     with np.errstate(all="ignore"), pytest.warns(UserWarning):
         want = Rotation.from_matrix(M).as_euler(seq)
-    np.testing.assert_allclose(matrix_to_euler(M, seq), want, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(matrix_to_euler(M[0], seq), want[0], rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(matrix_to_euler(M, seq), want)
+    np.testing.assert_array_equal(matrix_to_euler(M[0], seq), want[0])
 
 
 def test_rotvec_and_quaternion_conversions_match_scipy():
@@ -134,16 +135,15 @@ def test_rotvec_and_quaternion_conversions_match_scipy():
     M_noisy = M + rng.normal(0, 1e-9, M.shape)          # not orthogonal to 1e-12: SVD first
     w = np.concatenate([R.as_rotvec(), rng.normal(0, 1e-4, (20, 3)), np.zeros((1, 3)),
                         [[np.pi, 0, 0], [0, -np.pi, 0]]])
-    np.testing.assert_allclose(exp_so3(w), Rotation.from_rotvec(w).as_matrix(), atol=1e-15)
+    np.testing.assert_array_equal(exp_so3(w), Rotation.from_rotvec(w).as_matrix())
     for m in (M, M_noisy, Rotation.from_rotvec(w).as_matrix()):
-        np.testing.assert_allclose(log_so3(m), Rotation.from_matrix(m).as_rotvec(), atol=1e-14)
+        np.testing.assert_array_equal(log_so3(m), Rotation.from_matrix(m).as_rotvec())
         q = Rotation.from_matrix(m).as_quat()[..., [3, 0, 1, 2]]
-        np.testing.assert_allclose(matrix_to_quat(m), np.where(q[..., :1] < 0, -q, q),
-                                   atol=1e-15)
+        np.testing.assert_array_equal(matrix_to_quat(m), np.where(q[..., :1] < 0, -q, q))
     q = rng.normal(size=(50, 4))
-    np.testing.assert_allclose(quat_to_matrix(q),
-                               Rotation.from_quat(q[:, [1, 2, 3, 0]]).as_matrix(), atol=1e-15)
-    np.testing.assert_allclose(log_so3(M[0]), R[0].as_rotvec(), atol=1e-15)
+    np.testing.assert_array_equal(quat_to_matrix(q),
+                                  Rotation.from_quat(q[:, [1, 2, 3, 0]]).as_matrix())
+    np.testing.assert_array_equal(log_so3(M[0]), Rotation.from_matrix(M[0]).as_rotvec())
     with pytest.raises(ValueError):
         log_so3(-np.eye(3))
     with pytest.raises(ValueError):

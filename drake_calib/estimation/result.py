@@ -123,8 +123,9 @@ def effective_parameters(info_data: np.ndarray, info_prior: np.ndarray, basis=No
 
 def finish(method, status, message, problem, e, identified, iterations, cost0, ident, *,
            pose_weights=None, time_s=0.0, split="subset", evaluated=None,
-           constraint_basis=None) -> IdentificationResult:
-    """Compute the statistics of a finished solve (residuals, σ̂, covariance, outliers);
+           constraint_basis=None, statistics: bool = True) -> IdentificationResult:
+    """Compute the statistics of a finished solve (residuals, σ̂, covariance, outliers; with
+    ``statistics=False`` only residuals and costs: σ̂, covariance and ν are NaN, no outliers);
     ``evaluated`` = (r_w, J_w) at ``e`` with these weights, if the solver already has them;
     ``constraint_basis`` (k, k') spans the directions of the k estimated parameters that a
     program's active constraints leave free.
@@ -142,6 +143,16 @@ def finish(method, status, message, problem, e, identified, iterations, cost0, i
     if np.any(pw == 0):
         r = problem.residuals(e)
     P = len(e)
+    if not statistics:   # the caller reads e and the status only (cross-validation folds)
+        return IdentificationResult(
+            method=method, status=status, message=message, e=e,
+            identified=np.asarray(identified, bool), free=problem.free.copy(),
+            iterations=iterations, cost_initial=cost0, cost_final=cost, residuals=r,
+            sigma_factor=float("nan"), covariance=np.full((P, P), np.nan), identifiability=ident,
+            pose_weights=pw, outliers=pw < 0.5, time_s=time_s, split=split,
+            row_mask=problem.mask.copy(), kind=problem.observation.kind,
+            effective_parameters=float("nan"),
+            prior_sigma=np.where(problem.has_prior(), problem.prior_sigma, np.inf))
     idx = np.flatnonzero(identified)
     m = problem.num_rows                       # measured rows; prior rows follow them
     Jd, Jp = Jw[:m, idx], Jw[m:, idx]

@@ -98,12 +98,15 @@ def _single_threaded_blas():
 
 def identify(problem: CalibrationProblem, *, method: str = "lm", split: str = "subset",
              loss: str = "linear", loss_threshold: float | None = None, e0=None,
-             max_iterations: int | None = None, program=None) -> IdentificationResult:
+             max_iterations: int | None = None, program=None,
+             statistics: bool = True) -> IdentificationResult:
     """Identify the parameter errors; the result says how it went (see ``IdentificationResult``).
 
     ``program``: an :class:`~drake_calib.estimation.program.IdentificationProgram` from
     ``problem.to_program()``, possibly extended by the user, solved by SNOPT (``method="ipopt"``:
-    IPOPT) instead of the least-squares methods; ``split`` and ``loss`` do not apply to it."""
+    IPOPT) instead of the least-squares methods; ``split`` and ``loss`` do not apply to it.
+    ``statistics=False``: no covariance, σ̂, ν or outlier flags (NaN) — for callers that read
+    the estimate and the status only (cross-validation folds, the base fit); the same fit."""
     if program is not None:
         from drake_calib.estimation.program import IdentificationProgram, solve_program
         if not isinstance(program, IdentificationProgram) or program.problem is not problem:
@@ -115,10 +118,12 @@ def identify(problem: CalibrationProblem, *, method: str = "lm", split: str = "s
             return solve_program(program, method=method if method in ("snopt", "ipopt")
                                  else "snopt", max_iterations=max_iterations)
     with _single_threaded_blas():
-        return _identify(problem, method, split, loss, loss_threshold, e0, max_iterations)
+        return _identify(problem, method, split, loss, loss_threshold, e0, max_iterations,
+                         statistics)
 
 
-def _identify(problem, method, split, loss, loss_threshold, e0, max_iterations):
+def _identify(problem, method, split, loss, loss_threshold, e0, max_iterations,
+              statistics=True):
     if method not in METHODS:
         raise InputError(f"unknown method {method!r}; choose one of {METHODS}")
     if split not in SPLITS:
@@ -177,7 +182,7 @@ def _identify(problem, method, split, loss, loss_threshold, e0, max_iterations):
     last = memo.get((e.tobytes(), weights.tobytes()))
     return finish(method, status, message, problem, e, estimated, its_total, cost0, ident,
                   pose_weights=weights, time_s=time.perf_counter() - t0, split=split_used,
-                  evaluated=last)
+                  evaluated=last, statistics=statistics)
 
 
 def _robust_weights(problem, e, loss, threshold):

@@ -303,9 +303,9 @@ def _euler_from_quat(quat: np.ndarray, seq: str) -> np.ndarray:
         c = quat[..., j] + quat[..., 3]
         d = quat[..., k] * sign - quat[..., i]
     eps = 1e-7
-    half_sum, half_diff = np.arctan2(b, a), np.arctan2(d, c)
+    half_sum, half_diff = _atan2(b, a), _atan2(d, c)
     angles = np.zeros(a.shape + (3,))
-    angles[..., 1] = 2 * np.arctan2(np.hypot(c, d), np.hypot(a, b))
+    angles[..., 1] = 2 * _atan2(np.hypot(c, d), np.hypot(a, b))
     first, third = (0, 2) if extrinsic else (2, 0)
     case1 = np.abs(angles[..., 1]) <= eps
     case2 = np.abs(angles[..., 1] - np.pi) <= eps
@@ -317,7 +317,8 @@ def _euler_from_quat(quat: np.ndarray, seq: str) -> np.ndarray:
         a3 = a3 * sign
         angles[..., 1] = angles[..., 1] - np.pi / 2
     angles[..., third] = a3
-    return (angles + np.pi) % (2 * np.pi) - np.pi
+    return np.where(angles < -np.pi, angles + 2 * np.pi,
+                    np.where(angles > np.pi, angles - 2 * np.pi, angles))
 
 
 def _quat_from_rotvec(rotvec: np.ndarray) -> np.ndarray:
@@ -332,14 +333,21 @@ def _quat_from_rotvec(rotvec: np.ndarray) -> np.ndarray:
 
 
 def _rotvec_from_quat(quat: np.ndarray) -> np.ndarray:
-    w, x = quat[..., 3], quat[..., 0]
-    flip = (w < 0) | ((w == 0) & ((x < 0) | ((x == 0) & ((quat[..., 1] < 0) | (
-        (quat[..., 1] == 0) & (quat[..., 2] < 0))))))
-    quat = np.where(flip[..., None], -quat, quat)
-    angle = 2 * np.arctan2(np.linalg.norm(quat[..., :3], axis=-1, keepdims=True),
-                           quat[..., 3:4])
+    quat = np.where(quat[..., 3:4] < 0, -quat, quat)        # w ≥ 0: 0 ≤ angle ≤ π
+    angle = 2 * _atan2(np.sqrt(quat[..., 0] * quat[..., 0] + quat[..., 1] * quat[..., 1]
+                               + quat[..., 2] * quat[..., 2]), quat[..., 3])[..., None]
     small = angle <= 1e-3
-    angle2 = angle**2
-    scale = np.where(small, 2 + angle2 / 12 + 7 * angle2**2 / 2880,
-                     angle / (np.sin(angle / 2.0) + small))
+    angle2 = angle * angle
+    scale = np.where(small, 2 + angle2 / 12 + 7 * angle2 * angle2 / 2880,
+                     angle / np.sin(np.where(small, 1.0, angle) / 2))
     return scale * quat[..., :3]
+
+
+_ATAN2 = np.frompyfunc(math.atan2, 2, 1)
+
+
+def _atan2(y, x) -> np.ndarray:
+    """atan2 of the C library (what scipy's compiled Rotation calls); numpy's own (SIMD)
+    arctan2 differs from it in the last bit for ~5 % of arguments, and the fits downstream of
+    an Euler angle or a rotation vector amplify such a bit to ~1e-7."""
+    return np.asarray(_ATAN2(y, x), dtype=float)
