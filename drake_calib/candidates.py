@@ -155,9 +155,10 @@ class _Reuse:
     """What the candidates and folds of one comparison share, computed once: each candidate's
     nominal model (the fold set-ups differ from it only in the base), and the base pose X_MB
     of every training set. The base fit uses the nominal model at zero errors, where the
-    compliance, harmonic and tracker-scale terms change nothing (they add 0·feature): the
-    candidates that differ only in those share one base fit per training set, bit for bit;
-    the others (complete, Hayati) get their own."""
+    compliance, harmonic, tracker-scale and Hayati terms change nothing (:func:`_base_signature`):
+    the candidates that differ only in those share one base fit per training set, bit for bit;
+    the others (complete: another chain of frames) get their own. (Sharing it with complete
+    too was tried: its 1e-16 m difference moved complete's held-out errors by 1e-8.)"""
 
     def __init__(self):
         self.models: dict = {}
@@ -179,10 +180,11 @@ class _Reuse:
 
 
 def _base_signature(setup: Setup) -> tuple:
-    """The terms that can change the nominal model's arithmetic at zero errors (the rest add
-    0·feature, exactly nothing)."""
+    """The terms that can change the nominal model's arithmetic at zero errors. The others add
+    exactly nothing there: 0·feature to a joint angle (compliance, harmonics), a factor 1 + 0
+    (tracker scale), a rotation Ry(0) whose entries are exactly 0 and 1 (Hayati's β)."""
     return tuple(repr(t) for t in setup.terms
-                 if not isinstance(t, (Compliance, Harmonics, TrackerScale)))
+                 if not isinstance(t, (Compliance, Harmonics, TrackerScale, Hayati)))
 
 
 def _prepare(setup: Setup, meas_all: Measurements, noise_from=None, reuse=None, name=None):
