@@ -56,15 +56,26 @@ def _commands(tmp: str) -> list[dict]:
     ]
 
 
-def _run(argv: list[str], env: dict, timeout_s: float) -> tuple[float, int, str]:
-    t0 = time.perf_counter()
+def _cpu() -> float:
+    """User + system CPU seconds of the finished children (the command and its workers)."""
+    try:
+        import resource
+        r = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return r.ru_utime + r.ru_stime
+    except (ImportError, AttributeError):
+        return float("nan")
+
+
+def _run(argv: list[str], env: dict, timeout_s: float) -> tuple[float, int, str, float]:
+    """(wall s, exit code, stderr + stdout, CPU s of the process and its workers)."""
+    c0, t0 = _cpu(), time.perf_counter()
     try:
         p = subprocess.run([sys.executable, *argv], cwd=ROOT, env=env, capture_output=True,
                            text=True, timeout=timeout_s)
         code, text = p.returncode, p.stderr + p.stdout
     except subprocess.TimeoutExpired:
         code, text = -1, f"timed out after {timeout_s:.0f} s"
-    return time.perf_counter() - t0, code, text
+    return time.perf_counter() - t0, code, text, _cpu() - c0
 
 
 def measure(*, quick: bool = False, only=None, jobs: int | None = None, log=None,
@@ -87,13 +98,14 @@ def measure(*, quick: bool = False, only=None, jobs: int | None = None, log=None
             n = c["repeats"][1 if quick else 0]
             if log:
                 log(f"  {c['name']} ×{n} (interleaved with import numpy) …")
-            times, numpy_here, failures = [], [], []
+            times, cpus, numpy_here, failures = [], [], [], []
             _run(["-c", "import numpy"], env, 60)                # warm the file cache
             for _ in range(n):
-                t, code, _ = _run(["-c", "import numpy"], env, 60)
+                t, code, _, _ = _run(["-c", "import numpy"], env, 60)
                 numpy_here.append(t)
-                t, code, text = _run(argv, env, timeout_s)
+                t, code, text, cpu = _run(argv, env, timeout_s)
                 times.append(t)
+                cpus.append(cpu)
                 missing = [rx for rx in c["checks"] if not re.search(rx, text)]
                 if code != 0 or missing:
                     failures.append(f"exit {code}" + (f", output lacks {missing}" if missing
@@ -101,7 +113,8 @@ def measure(*, quick: bool = False, only=None, jobs: int | None = None, log=None
             numpy_times += numpy_here
             med, np_med = statistics.median(times), statistics.median(numpy_here)
             out.append({"name": c["name"], "argv": argv, "target": c["target"],
-                        "times_s": times, "median_s": med, "min_s": min(times),
+                        "times_s": times, "cpu_s": cpus, "cpu_median_s": statistics.median(cpus),
+                        "median_s": med, "min_s": min(times),
                         "max_s": max(times), "numpy_median_s": np_med, "ratio": med / np_med,
                         "ratio_max": c.get("ratio_max"), "wall_max_s": c.get("wall_max"),
                         "failures": failures})
@@ -129,7 +142,7 @@ def target_rows(result: dict) -> list[tuple[str, str, str, bool]]:
             text = (f"{c['ratio']:.2f}× ({c['median_s']:.3f} s / {c['numpy_median_s']:.3f} s)"
                     + spread)
         else:
-            text = f"{c['median_s']:.2f} s" + spread
+            text = f"{c['median_s']:.2f} s" + spread + f"; CPU {c['cpu_median_s']:.1f} s"
         if c["failures"]:
             text += f"; FAILED: {c['failures'][0][:120]}"
         rows.append((c["name"], c["target"], text, _met(c)))
