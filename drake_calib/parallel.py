@@ -88,14 +88,20 @@ def _run(func, items, jobs, progress, on_result) -> list:
     from concurrent.futures import ProcessPoolExecutor
     from concurrent.futures.process import BrokenProcessPool
 
+    try:
+        pool = ProcessPoolExecutor(max_workers=jobs, mp_context=_context(),
+                                   initializer=_worker_init)
+    except (OSError, ImportError, NotImplementedError):   # no /dev/shm, no semaphores: serial
+        return _run(func, items, 1, progress, on_result)
     main = threading.current_thread() is threading.main_thread()
     # workers inherit the SIGINT disposition at fork: ignore it while they start
     old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
-    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=_context(),
-                               initializer=_worker_init)
     try:
         try:
             futures = [pool.submit(func, item) for item in items]
+        except OSError:                     # no process could be started (limits): serial
+            _stop(pool)
+            return _run(func, items, 1, progress, on_result)
         finally:
             if main:
                 signal.signal(signal.SIGINT, old)

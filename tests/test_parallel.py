@@ -147,3 +147,13 @@ def test_commands_import_only_what_they_need(argv, absent, tmp_path):
     assert loaded == [], loaded
     if argv[0] == "calibrate" and len(argv) > 2:
         assert np.isfinite(1.0) and "numpy" in modules      # the fit itself ran
+
+
+def test_run_tasks_falls_back_to_this_process_when_no_worker_can_start(monkeypatch):
+    import concurrent.futures
+
+    def refuse(*args, **kwargs):
+        raise OSError("no semaphores here")
+    monkeypatch.setattr(concurrent.futures, "ProcessPoolExecutor", refuse)
+    out = run_tasks(_square, range(4), 2)
+    assert [v for v, _ in out] == [0, 1, 4, 9] and {p for _, p in out} == {os.getpid()}
