@@ -41,6 +41,12 @@ class OneThreadBLAS:
                 lib.set_num_threads(1)
                 self._saved.append((lib, n))
 
+    def rescan(self) -> None:
+        """Scan the loaded libraries again at the next block: call after loading a BLAS without
+        an import (``ctypes.CDLL``), which the module count does not show."""
+        with self._lock:
+            self._modules = -1
+
     def __exit__(self, *exc):
         with self._lock:
             self._depth -= 1

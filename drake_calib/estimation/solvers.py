@@ -43,8 +43,30 @@ def structural_rank(problem: CalibrationProblem, samples: int = 60, seed: int = 
     key = (samples, seed, problem.free.tobytes())
     cache = problem.model.__dict__.setdefault("_structural_rank_cache", {})
     if key not in cache:
-        cache[key] = _structural_rank(problem, samples, seed)
+        shared = problem.model.geometry.__dict__.setdefault("_structural_rank_cache", {})
+        skey = key + _structure_key(problem)
+        if skey not in shared:
+            if len(shared) > 256:
+                shared.clear()
+            shared[skey] = _structural_rank(problem, samples, seed)
+        cache[key] = shared[skey]
     return cache[key]
+
+
+def _structure_key(problem: CalibrationProblem) -> tuple:
+    """What the structural rank depends on besides the robot (the cache lives on its geometry,
+    shared by every model of it): terms, tool, residual and noise model — not the nominal base
+    pose X_MB, which only rotates and moves the measured frames rigidly (the rank of the free
+    columns is invariant; each cross-validation fold refits X_MB, and recomputing the same rank
+    per fold was a fifth of ``--model auto``)."""
+    m = problem.model
+    tool = m.tool
+    tool_key = (tool.X_ER.tobytes() if hasattr(tool, "X_ER") else
+                (tuple(tool.names), np.asarray(tool.p_E).tobytes()))
+    return (repr(m.spec.terms), tool_key, m.num_parameters, problem.observation.kind,
+            problem.rotation_residual, problem.euler, repr(problem.sigma_position),
+            repr(problem.sigma_rotation), float(problem.sigma_position_per_m),
+            problem.noise_frame, bool(problem.trust_rotation))
 
 
 def _structural_rank(problem, samples, seed):
@@ -62,17 +84,22 @@ def _structural_rank(problem, samples, seed):
 def _single_threaded_blas():
     """BLAS limited to one thread: the matrices here are tall and thin (6N × ≤ 50), where
     OpenBLAS threads cost more than they give (measured 3–10× slower on 2 busy cores)."""
+    from drake_calib.estimation.identifiability import _scipy_lapack
+    _scipy_lapack()        # scipy's LAPACK (the pivoted QR) loaded first, so it is held too
     return ONE_THREAD_BLAS
 
 
 def identify(problem: CalibrationProblem, *, method: str = "lm", split: str = "subset",
              loss: str = "linear", loss_threshold: float | None = None, e0=None,
-             max_iterations: int | None = None, program=None) -> IdentificationResult:
+             max_iterations: int | None = None, program=None,
+             statistics: bool = True) -> IdentificationResult:
     """Identify the parameter errors; the result says how it went (see ``IdentificationResult``).
 
     ``program``: an :class:`~drake_calib.estimation.program.IdentificationProgram` from
     ``problem.to_program()``, possibly extended by the user, solved by SNOPT (``method="ipopt"``:
-    IPOPT) instead of the least-squares methods; ``split`` and ``loss`` do not apply to it."""
+    IPOPT) instead of the least-squares methods; ``split`` and ``loss`` do not apply to it.
+    ``statistics=False``: no covariance, σ̂, ν or outlier flags (NaN) — for callers that read
+    the estimate and the status only (cross-validation folds, the base fit); the same fit."""
     if program is not None:
         from drake_calib.estimation.program import IdentificationProgram, solve_program
         if not isinstance(program, IdentificationProgram) or program.problem is not problem:
@@ -84,10 +111,12 @@ def identify(problem: CalibrationProblem, *, method: str = "lm", split: str = "s
             return solve_program(program, method=method if method in ("snopt", "ipopt")
                                  else "snopt", max_iterations=max_iterations)
     with _single_threaded_blas():
-        return _identify(problem, method, split, loss, loss_threshold, e0, max_iterations)
+        return _identify(problem, method, split, loss, loss_threshold, e0, max_iterations,
+                         statistics)
 
 
-def _identify(problem, method, split, loss, loss_threshold, e0, max_iterations):
+def _identify(problem, method, split, loss, loss_threshold, e0, max_iterations,
+              statistics=True):
     if method not in METHODS:
         raise InputError(f"unknown method {method!r}; choose one of {METHODS}")
     if split not in SPLITS:
@@ -146,22 +175,22 @@ def _identify(problem, method, split, loss, loss_threshold, e0, max_iterations):
     last = memo.get((e.tobytes(), weights.tobytes()))
     return finish(method, status, message, problem, e, estimated, its_total, cost0, ident,
                   pose_weights=weights, time_s=time.perf_counter() - t0, split=split_used,
-                  evaluated=last)
+                  evaluated=last, statistics=statistics)
 
 
 def _robust_weights(problem, e, loss, threshold):
     """Per-configuration weights from the χ² statistic of each configuration's whitened rows,
     scaled by the median (robust to the outliers themselves) for the typical number of rows."""
-    import scipy.stats
+    from drake_calib.estimation.chi2 import chi2_median, chi2_ppf
 
     d2 = np.sum(problem.whitened_residuals(e) ** 2, axis=1)
     rows = max(int(np.median(problem.mask.sum(axis=1))), 1)
-    s2 = max(np.median(d2) / scipy.stats.chi2.median(rows), 1e-12)
+    s2 = max(np.median(d2) / chi2_median(rows), 1e-12)
     u = np.sqrt(d2 / s2)
     c = threshold if threshold is not None else {
-        "huber": np.sqrt(scipy.stats.chi2.ppf(0.99, rows)),
-        "cauchy": np.sqrt(scipy.stats.chi2.ppf(0.99, rows)),
-        "reject": np.sqrt(scipy.stats.chi2.ppf(0.999, rows))}[loss]
+        "huber": np.sqrt(chi2_ppf(0.99, rows)),
+        "cauchy": np.sqrt(chi2_ppf(0.99, rows)),
+        "reject": np.sqrt(chi2_ppf(0.999, rows))}[loss]
     if loss == "huber":
         return np.where(u <= c, 1.0, c / u)
     if loss == "cauchy":
