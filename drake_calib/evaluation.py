@@ -66,17 +66,26 @@ def format_stats_table(rows: dict, published: dict | None = None) -> str:
     return "\n".join(lines)
 
 
+def _median(values) -> float:
+    """The median of the finite values (``np.nanmedian``'s value; NaN if there are none) by a
+    sort: ``np.median`` imports ``numpy.ma`` (10 ms of every ``calibrate``) for one warning."""
+    v = np.sort(np.asarray(values, float).ravel())
+    v = v[np.isfinite(v)]
+    n = len(v)
+    return float(0.5 * (v[(n - 1) // 2] + v[n // 2])) if n else float("nan")
+
+
 def nominal_mismatch(model, meas: Measurements, what: str) -> list[str]:
     """A warning when the nominal ``model`` misses the measurements by far more than any
     calibration error (``PLAUSIBLE_NOMINAL_MM`` / ``_DEG``, median over poses): data from another
     robot, set-up or Euler convention."""
     if meas.kind == "pose":
         r = pose_residual(model.poses(meas.q), meas.X_MR)
-        pos = float(np.median(np.linalg.norm(r[:, :3], axis=1)) * 1e3)
-        ang = float(np.degrees(np.median(np.linalg.norm(r[:, 3:], axis=1))))
+        pos = _median(np.linalg.norm(r[:, :3], axis=1)) * 1e3
+        ang = float(np.degrees(_median(np.linalg.norm(r[:, 3:], axis=1))))
     else:
         d = np.linalg.norm(model.frames(meas.q)[0][..., :3, 3] - meas.p_M, axis=2)
-        pos, ang = float(np.nanmedian(d) * 1e3), 0.0
+        pos, ang = _median(d) * 1e3, 0.0
     if pos <= PLAUSIBLE_NOMINAL_MM and ang <= PLAUSIBLE_NOMINAL_DEG:
         return []
     return [f"{meas.source}: the nominal model of {what} misses these measurements by a median "

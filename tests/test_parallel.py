@@ -128,13 +128,14 @@ def test_ctrl_c_with_workers_exits_130_without_tracebacks():
     (["--help"], ("numpy", "scipy", "pydrake", "yaml", "matplotlib", "multiprocessing")),
     (["calibrate", "--help"], ("numpy", "scipy", "pydrake", "matplotlib")),
     (["calibrate", EXP, "--setup", "paper-experiment", "-o", "{tmp}/m.yaml"],
-     ("scipy.stats", "scipy.spatial", "scipy.linalg", "scipy.optimize", "matplotlib",
-      "multiprocessing", "pydrake.multibody", "pydrake.systems")),
+     ("scipy", "numpy.ma", "matplotlib", "multiprocessing", "pydrake.multibody",
+      "pydrake.systems")),
 ])
 def test_commands_import_only_what_they_need(argv, absent, tmp_path):
     """A behaviour test of lazy imports: the modules a command does not use are not imported
     (checked in a fresh interpreter's sys.modules), so ``--help`` stays instant and
-    ``calibrate`` starts without scipy.stats / scipy.spatial / scipy.linalg (0.5 s)."""
+    ``calibrate`` runs without scipy at all (scipy.stats alone was 0.2 s; its version for the model
+    file is read from its metadata) and without numpy.ma (``np.median`` imports it)."""
     argv = [a.replace("{tmp}", str(tmp_path)) for a in argv]
     code = ("import sys\nfrom drake_calib.cli import main\ncode = main(%r)\n"
             "print('MODULES', sorted(sys.modules))\nsys.exit(code)" % (argv,))

@@ -81,12 +81,10 @@ def package_version(name: str) -> str:
 
 def _versions() -> dict:
     import numpy
-    import scipy
 
     import drake_calib
-    drake_version = package_version("drake")
-    return {"drake_calib": drake_calib.__version__, "drake": drake_version,
-            "numpy": numpy.__version__, "scipy": scipy.__version__,
+    return {"drake_calib": drake_calib.__version__, "drake": package_version("drake"),
+            "numpy": numpy.__version__, "scipy": package_version("scipy"),   # no scipy import
             "python": platform.python_version()}
 
 
