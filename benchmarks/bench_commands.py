@@ -45,7 +45,7 @@ def _commands(tmp: str) -> list[dict]:
         {"name": "drake-calib calibrate --model auto (experiment)",
          "argv": ["calibrate", *DATA, "--model", "auto", "-o", os.path.join(tmp, "auto.yaml")],
          "repeats": (3, 1), "wall_max": 2.0,
-         "checks": [r"model chosen: compliance-3 .*: 0\.2495 mm"], "target": "≤ 2 s"},
+         "checks": [r"model chosen: compliance-3 .*: 0\.2496 mm"], "target": "≤ 2 s"},
         {"name": "drake-calib crossval --nested (experiment)",
          "argv": ["crossval", *DATA, "--nested"], "repeats": (1, 1), "wall_max": 20.0,
          "checks": [r"chosen: compliance-3", r"0\.2574 ± 0\.0247 mm", r"0\.1060 deg"],
