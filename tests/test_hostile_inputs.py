@@ -465,7 +465,9 @@ def test_an_internal_error_is_one_line_and_debug_shows_the_traceback(capsys, mon
 def test_ctrl_c_exits_130_with_one_line(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "drake_calib.cli", "crossval", str(SIM),
                              "--setup", "paper-simulation", "--nested"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            # a terminal's Ctrl-C, even when this runner ignores SIGINT (mutmut)
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     line = proc.stderr.readline()                 # the first progress line: it is computing
     assert "cross-validating" in line, line
     time.sleep(0.3)

@@ -1,0 +1,209 @@
+"""Identifiability analysis checked against hand-computed cases: observability indices O1–O5 from
+their definitions (Sun & Hollerbach 1997), correlations of a 2-parameter Gram matrix inverted by
+hand, the rank threshold from both sides, null combinations and identifiable sums of columns built
+to be dependent, and a partial ``free`` mask."""
+import numpy as np
+import pytest
+
+from drake_calib.estimation.identifiability import (
+    _rref, analyze, combination_vector, format_combination, numerical_rank, observability_indices)
+
+
+def _with_singular_values(s, m, seed=0):
+    """An (m, len(s)) matrix with singular values s (random orthonormal U and V)."""
+    rng = np.random.default_rng(seed)
+    U = np.linalg.qr(rng.normal(size=(m, len(s))))[0]
+    V = np.linalg.qr(rng.normal(size=(len(s), len(s))))[0]
+    return U @ np.diag(s) @ V.T
+
+
+# ---------------------------------------------------------------- O1 … O5 from their definitions
+def test_observability_indices_match_their_definitions_on_singular_values_4_2_1():
+    # m = 5 rows: O1 = (σ1 σ2 σ3)^(1/3) / √m = 2/√5; O2 = σmin/σmax = 1/4; O3 = σmin = 1;
+    # O4 = σmin²/σmax = 1/4; O5 = 1 / Σ 1/σi = 1 / (1/4 + 1/2 + 1) = 4/7
+    o = observability_indices(np.array([4.0, 2.0, 1.0]), 5)
+    assert o == pytest.approx({"O1": 2 / np.sqrt(5), "O2": 0.25, "O3": 1.0, "O4": 0.25,
+                               "O5": 4 / 7}, rel=1e-12)
+    assert list(o) == ["O1", "O2", "O3", "O4", "O5"]
+
+
+def test_observability_indices_separate_the_largest_and_smallest_value():
+    # σ = (9, 3): O2 = 1/3, O3 = 3, O4 = 9/9 = 1, O5 = 1/(1/9 + 1/3) = 9/4, O1 = √27/√2
+    o = observability_indices(np.array([9.0, 3.0]), 2)
+    assert o == pytest.approx({"O1": np.sqrt(27) / np.sqrt(2), "O2": 1 / 3, "O3": 3.0,
+                               "O4": 1.0, "O5": 9 / 4}, rel=1e-12)
+
+
+def test_analyze_reports_observability_of_the_weighted_jacobian_in_display_units():
+    J = _with_singular_values([4.0, 2.0, 1.0], 5)
+    ident = analyze(J, ["a", "b", "c"])
+    assert ident.rows == 5 and ident.rank == 3
+    assert ident.observability == pytest.approx(
+        {"O1": 2 / np.sqrt(5), "O2": 0.25, "O3": 1.0, "O4": 0.25, "O5": 4 / 7}, rel=1e-9)
+
+
+def test_no_identifiable_direction_has_no_indices_and_no_correlations():
+    ident = analyze(np.zeros((6, 2)), ["a", "b"])
+    assert ident.rank == 0 and ident.observability == {} and ident.correlations.shape == (0, 0)
+    assert ident.condition_number == float("inf") and not ident.identifiable.any()
+
+
+# ---------------------------------------------------------------- rank threshold, condition number
+def test_numerical_rank_counts_values_strictly_above_the_tolerance():
+    assert numerical_rank(np.array([1.0, 1e-5])) == 1           # exactly at 1e-5 · σmax: zero
+    assert numerical_rank(np.array([1.0, 1.01e-5])) == 2
+    assert numerical_rank(np.array([2.0, 1.9e-5])) == 1          # relative to σmax, not absolute
+    assert numerical_rank(np.array([1.0, 0.5, 0.1]), rank_tol=0.2) == 2
+    assert numerical_rank(np.array([])) == 0 and numerical_rank(np.array([0.0, 0.0])) == 0
+
+
+@pytest.mark.parametrize("delta, rank", [(2.2e-5, 2), (1.8e-5, 1)])
+def test_rank_threshold_from_both_sides_on_nearly_parallel_columns(delta, rank):
+    # unit columns at angle δ: singular values √(1 ± cos δ), ratio ≈ δ/2 against RANK_TOL 1e-5;
+    # the column scales (1000 and 0.001) must not matter (columns are normalised first)
+    J = np.array([[1000.0, 1e-3 * np.cos(delta)], [0.0, 1e-3 * np.sin(delta)], [0.0, 0.0]])
+    assert analyze(J, ["a", "b"]).rank == rank
+
+
+def test_condition_number_is_that_of_the_column_normalised_jacobian():
+    # unit columns with cosine c = 0.6: Gram [[1, c], [c, 1]], σ = √(1 ± c), cond = √(1.6/0.4) = 2
+    J = np.array([[1000.0, 0.006], [0.0, 0.008], [0.0, 0.0], [0.0, 0.0]])
+    ident = analyze(J, ["a", "b"])
+    assert ident.condition_number == pytest.approx(2.0, rel=1e-12)
+    assert ident.singular_values == pytest.approx([np.sqrt(1.6), np.sqrt(0.4)], rel=1e-12)
+
+
+# ---------------------------------------------------------------- correlations
+def _pair_jacobian(eps):
+    # columns: a = e1, b = e1 + eps·e2 (nearly a), c = e3. Gram of (a, b) = [[1, 1], [1, 1+ε²]],
+    # its inverse (1/ε²)[[1+ε², −1], [−1, 1]]: ρ(a, b) = −1/√(1+ε²); c uncorrelated
+    return np.array([[1.0, 1.0, 0.0], [0.0, eps, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, 0.0]])
+
+
+def test_correlation_of_neighbouring_parameters_by_hand():
+    ident = analyze(_pair_jacobian(0.1), ["a", "b", "c"])
+    rho = -1 / np.sqrt(1.01)
+    assert ident.correlations == pytest.approx(
+        np.array([[1.0, rho, 0.0], [rho, 1.0, 0.0], [0.0, 0.0, 1.0]]), abs=1e-12)
+    pairs = ident.strong_correlations()
+    assert [(a, b) for a, b, _ in pairs] == [("a", "b")]
+    assert pairs[0][2] == pytest.approx(rho, rel=1e-12)
+
+
+def test_strong_correlation_threshold_from_both_sides():
+    ident = analyze(_pair_jacobian(0.1), ["a", "b", "c"])
+    rho = 1 / np.sqrt(1.01)     # 0.99504
+    assert len(ident.strong_correlations(rho - 1e-9)) == 1
+    assert ident.strong_correlations(rho + 1e-9) == []
+
+
+def test_strong_correlations_scan_every_pair_strongest_first():
+    # a, b, c with b ≈ a (ε = 0.1) and d ≈ c more loosely (ε = 0.3); a and c, b and d independent:
+    # pairs (a, b) |ρ| = 1/√1.01, (c, d) |ρ| = 1/√1.09; every non-neighbour pair is zero
+    J = np.zeros((6, 4))
+    J[0, :2] = 1.0
+    J[1, 1] = 0.1
+    J[2, 2:] = 1.0
+    J[3, 3] = 0.3
+    ident = analyze(J, ["a", "b", "c", "d"])
+    pairs = ident.strong_correlations(0.5)
+    assert [(a, b) for a, b, _ in pairs] == [("a", "b"), ("c", "d")]
+    assert [abs(r) for _, _, r in pairs] == pytest.approx([1 / np.sqrt(1.01), 1 / np.sqrt(1.09)])
+    assert ident.to_dict()["strong_correlations"] == [
+        {"a": a, "b": b, "rho": r} for a, b, r in ident.strong_correlations()]
+
+
+# ---------------------------------------------------------------- dependent columns
+def test_identical_columns_give_their_difference_as_null_and_their_sum_as_identifiable():
+    rng = np.random.default_rng(1)
+    u, v = rng.normal(size=12), rng.normal(size=12)
+    J = np.column_stack([v, u, u])                     # d1 and base_z act identically
+    ident = analyze(J, ["a1", "d1", "base_z"])
+    assert ident.rank == 2 and ident.num_free == 3
+    assert ident.null_combinations == [{"d1": 1.0, "base_z": -1.0}]
+    assert ident.group_sums == [{"d1": 1.0, "base_z": 1.0}]
+    # the base frame absorbs the dependent DH term (priority base > marker > the rest)
+    assert list(ident.identifiable) == [True, False, True]
+    assert "d1 − base_z" in ident.summary() and "d1 + base_z" in ident.summary()
+
+
+def test_a_chain_of_three_dependent_columns_has_one_identifiable_sum():
+    rng = np.random.default_rng(2)
+    u, v = rng.normal(size=10), rng.normal(size=10)
+    J = np.column_stack([v, 2 * u, u, u])           # d2 (in units twice as large), d3, d4
+    ident = analyze(J, ["a", "d2", "d3", "d4"])
+    assert ident.rank == 2
+    # null space {x : 2 x_d2 + x_d3 + x_d4 = 0}: rref rows (d2 + 2·d4)…, pivots in order
+    null = np.array([combination_vector(c, ident.names) for c in ident.null_combinations])
+    assert np.allclose(J @ null.T, 0.0, atol=1e-9) and np.linalg.matrix_rank(null) == 2
+    assert ident.null_combinations == [{"d2": 0.5, "d4": -1.0}, {"d3": 1.0, "d4": -1.0}]
+    sums = ident.group_sums
+    assert len(sums) == 1
+    s = combination_vector(sums[0], ident.names)
+    assert s / np.max(np.abs(s)) == pytest.approx([0.0, 1.0, 0.5, 0.5])   # ∝ (2, 1, 1)
+
+
+def test_partial_free_mask_analyses_only_the_free_columns():
+    rng = np.random.default_rng(3)
+    u, v = rng.normal(size=9), rng.normal(size=9)
+    J = np.column_stack([v, u, u, v + u])
+    names = ["a", "d1", "base_z", "c"]
+    # all free: rank 2 of 4 (c = a + d1, base_z = d1)
+    assert analyze(J, names).rank == 2
+    # a fixed, d1 and base_z free (dependent), c fixed: rank 1 of 2, base_z kept
+    ident = analyze(J, names, free=[False, True, True, False])
+    assert ident.num_free == 2 and ident.rank == 1
+    assert list(ident.identifiable) == [False, False, True, False]
+    assert ident.null_combinations == [{"d1": 1.0, "base_z": -1.0}]
+    assert ident.subset_gram == pytest.approx(np.array([[u @ u]]))
+    # a, d1, c free without base_z: rank 2 of 3, c = a + d1 the null direction
+    ident = analyze(J, names, free=[True, True, False, True])
+    assert ident.num_free == 3 and ident.rank == 2 and not ident.identifiable[2]
+    assert ident.null_combinations == [{"a": 1.0, "c": -1.0}, {"d1": 1.0, "c": -1.0}] or \
+        ident.null_combinations == [{"a": 1.0, "d1": 1.0, "c": -1.0}]
+    null = np.array([combination_vector(c, names) for c in ident.null_combinations])
+    assert np.allclose(J @ null.T, 0.0, atol=1e-9)
+    assert ident.to_dict()["free"] == 3
+
+
+def test_priority_decides_which_of_two_identical_columns_is_kept():
+    rng = np.random.default_rng(4)
+    u, v = rng.normal(size=8), rng.normal(size=8)
+    J = np.column_stack([u, v, u])
+    assert list(analyze(J, ["p", "q", "r"], priority=[0, 0, 1]).identifiable) == [False, True, True]
+    assert list(analyze(J, ["p", "q", "r"], priority=[1, 0, 0]).identifiable) == [True, True, False]
+    assert list(analyze(J, ["p", "marker_x", "r"]).identifiable)[1] is np.True_
+
+
+# ---------------------------------------------------------------- helpers
+def test_rref_by_hand():
+    A = np.array([[0.0, 2.0, 4.0], [1.0, 1.0, 1.0]])
+    assert _rref(A) == pytest.approx(np.array([[1.0, 0.0, -1.0], [0.0, 1.0, 2.0]]))
+    # a zero column is skipped, a dependent row dropped
+    assert _rref(np.array([[0.0, 1.0], [0.0, 2.0]])) == pytest.approx(np.array([[0.0, 1.0]]))
+    assert _rref(np.array([[1.0, 2.0], [2.0, 4.0], [3.0, 6.0]])) == pytest.approx(
+        np.array([[1.0, 2.0]]))
+
+
+def test_format_combination_writes_signs_and_non_unit_coefficients():
+    assert format_combination({"base_z": 1.0, "d1": -1.0}) == "base_z − d1"
+    assert format_combination({"a": -2.0, "b": 0.5, "c": 1.0}) == "−2·a + 0.5·b + c"
+    assert format_combination({"a": -1.0}) == "−a"
+    assert format_combination({}) == ""
+    assert combination_vector({"b": 2.0, "a": -1.0}, ["a", "b", "c"]) == pytest.approx(
+        [-1.0, 2.0, 0.0])
+
+
+def test_confounding_names_a_non_geometric_term_in_a_null_direction_and_a_correlated_one():
+    rng = np.random.default_rng(5)
+    u, v, w, x = rng.normal(size=(4, 20))
+    # comp2 acts like d2 (a null direction); harm1 nearly like a1 (correlated, still identifiable)
+    J = np.column_stack([u, v, v, u + 0.05 * x, w])
+    names = ["a1", "d2", "comp2", "harm1", "b"]
+    groups = {"a1": "dh", "d2": "dh", "comp2": "compliance", "harm1": "harmonic", "b": "dh"}
+    warnings = analyze(J, names).confounding(groups)
+    assert len(warnings) == 2
+    assert warnings[0].startswith("comp2 not identifiable") and "d2 − comp2" in warnings[0]
+    assert "gravity torques" in warnings[0]
+    assert warnings[1].startswith("harm1 is confounded with a1") and "turn" in warnings[1]
+    assert analyze(J, names, free=[True, True, False, True, True]).confounding(groups, 0.9999) == []
