@@ -55,8 +55,10 @@ def test_evaluate_and_report_use_the_model_files_euler_convention(tmp_path, caps
     np.testing.assert_allclose(xyz["calibrated"]["mean_abs"], reference["calibrated"]["mean_abs"],
                                atol=1e-5)
     code, out, _ = cli(capsys, "evaluate", model_file, EXP, "--json")
+    # geodesic: convention-free (two fits of the same data, each to its solver tolerance: the max
+    # differs by 2.5e-6 deg on this machine)
     assert json.loads(out)["calibrated"]["angle_deg"] == pytest.approx(
-        xyz["calibrated"]["angle_deg"], abs=1e-6)                  # geodesic: convention-free
+        xyz["calibrated"]["angle_deg"], abs=1e-5)
     assert xyz["calibrated"]["angle_deg"]["mean"] < 0.2
     # read in the wrong convention, the angles are ~90° off and the command says so
     code, out, err = cli(capsys, "evaluate", model, xyz_csv, "--json", "--euler", "XYZ")

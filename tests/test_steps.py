@@ -64,3 +64,217 @@ def test_iteration_limit_is_not_called_converged():
     _, its, status, _ = lm_loop(_rosenbrock, np.array([-1.2, 1.0]), -np.inf * np.ones(2),
                                 np.inf * np.ones(2), 2)
     assert status == "max_iterations" and its == 2
+
+
+# ----------------------------------------------------------------------------------------------
+# Known iterates: the LM loop's evaluation points against an independent statement of Nielsen's
+# algorithm (Madsen, Nielsen & Tingleff 2004, "Methods for non-linear least squares problems",
+# Algorithm 3.16, with Marquardt's diag(JᵀJ) scaling), the gain ratio written as actual over
+# predicted decrease of ½‖r + J h‖², hand-computed steps on linear problems, the projection onto
+# the bounds, the truncated-rank step and the singular-system fallback.
+from drake_calib.estimation.steps import (  # noqa: E402
+    _truncated_step, mp_trust_region_loop, snopt_solve)
+
+INF2 = np.inf * np.ones(2)
+
+
+def _reference_lm_points(fun, z0, count, marquardt):
+    z = np.array(z0, float)
+    r, J = fun(z)
+    points, rhos = [z.copy()], []
+    A = J.T @ J
+    mu = 1e-6 if marquardt else 1e-6 * np.max(np.diag(A))
+    nu = 2.0
+    while len(points) < count:
+        D = np.diag(np.diag(A) + 1e-12) if marquardt else np.eye(len(z))
+        h = np.linalg.solve(A + mu * D, -(J.T @ r))
+        r_new, J_new = fun(z + h)
+        points.append(z + h)
+        rho = (0.5 * r @ r - 0.5 * r_new @ r_new) / (0.5 * r @ r - 0.5 * np.sum((r + J @ h) ** 2))
+        rhos.append(rho)
+        if rho > 0:
+            z, r, J, A = z + h, r_new, J_new, J_new.T @ J_new
+            mu *= max(1 / 3, 1 - (2 * rho - 1) ** 3)
+            nu = 2.0
+        else:
+            mu *= nu
+            nu *= 2.0
+    return np.array(points), np.array(rhos)
+
+
+@pytest.mark.parametrize("marquardt", [True, False])
+def test_lm_iterates_follow_nielsens_damping_update(marquardt):
+    count = 20
+    ref, rhos = _reference_lm_points(_rosenbrock, [-1.2, 1.0], count, marquardt)
+    # the path exercises every branch of the update: rejected steps (ρ ≤ 0), poor (0 < ρ < ½)
+    # and good ones (ρ > ½)
+    assert (rhos <= 0).any() and ((rhos > 0) & (rhos < 0.5)).any() and (rhos > 0.5).any()
+    f, calls = _counted(_rosenbrock)
+    lm_loop(f, np.array([-1.2, 1.0]), -INF2, INF2, count - 1, marquardt=marquardt)
+    assert np.array(calls) == pytest.approx(ref, rel=1e-9, abs=1e-12)
+
+
+def test_lm_first_steps_on_a_linear_problem_by_hand():
+    # r = diag(1, 10) z − (1, 20): z* = (1, 2). Marquardt: (JᵀJ + λ diag JᵀJ) h = −g gives
+    # z1 = z*/(1 + λ) with λ = 1e-6; ρ = 1 (the model is exact) so λ → λ/3 and
+    # z2 = z1 + (z* − z1)/(1 + λ/3)
+    a, b = np.array([1.0, 10.0]), np.array([1.0, 20.0])
+    zs = b / a
+    f, calls = _counted(lambda z, jac=True: (a * z - b, np.diag(a)))
+    z, _, status, _ = lm_loop(f, np.zeros(2), -INF2, INF2, 50)
+    z1 = zs / (1 + 1e-6)
+    z2 = z1 + (zs - z1) / (1 + 1e-6 / 3)
+    assert calls[1] == pytest.approx(z1, rel=1e-13) and calls[2] == pytest.approx(z2, rel=1e-13)
+    assert status == "converged" and z == pytest.approx(zs, rel=1e-12)
+
+
+def test_lm_plain_damping_starts_at_1e_6_times_the_largest_diagonal():
+    # λ·I with λ = 1e-6 · max diag(JᵀJ) = 1e-4: z1_i = a_i² z*_i / (a_i² + 1e-4)
+    a, b = np.array([1.0, 10.0]), np.array([1.0, 20.0])
+    f, calls = _counted(lambda z, jac=True: (a * z - b, np.diag(a)))
+    lm_loop(f, np.zeros(2), -INF2, INF2, 1, marquardt=False)
+    assert calls[1] == pytest.approx(a**2 * (b / a) / (a**2 + 1e-4), rel=1e-13)
+
+
+def test_lm_start_below_the_lower_bound_is_projected_onto_it():
+    f, calls = _counted(lambda z, jac=True: (z - np.array([-5.0, 0.5]), np.eye(2)))
+    z, _, status, msg = lm_loop(f, np.array([-3.0, 3.0]), np.zeros(2), np.ones(2), 50)
+    assert calls[0] == pytest.approx([0.0, 1.0])          # both bounds applied to the start
+    assert all(np.all(c >= 0.0) and np.all(c <= 1.0) for c in calls)
+    assert status == "converged" and z == pytest.approx([0.0, 0.5], abs=1e-12)
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_lm_holds_a_variable_at_the_bound_its_gradient_pushes_against(sign):
+    # r = M z − b, M = [[1, 1], [0, 1]], b = (−4, 1)·sign: unconstrained z* = (−5, 1)·sign. From
+    # z = 0 with sign·z0 ≥ 0, g = Mᵀ(−b) = (4, 3)·sign pushes z0 against its bound: it is held,
+    # and the first step moves z1 alone, (2 + 2λ) δ = −3·sign: z1 = −1.5·sign/(1 + 1e-6). At the
+    # minimum on that face z1 = −1.5·sign ((z1 ± 4)² + (z1 ∓ 1)² is least there)
+    M, b = np.array([[1.0, 1.0], [0.0, 1.0]]), sign * np.array([-4.0, 1.0])
+    lower = np.array([0.0, -np.inf]) if sign > 0 else np.array([-np.inf, -np.inf])
+    upper = np.array([np.inf, np.inf]) if sign > 0 else np.array([0.0, np.inf])
+    f, calls = _counted(lambda z, jac=True: (M @ z - b, M))
+    z, _, status, msg = lm_loop(f, np.zeros(2), lower, upper, 50)
+    assert calls[1] == pytest.approx(sign * np.array([0.0, -1.5 / (1 + 1e-6)]), rel=1e-12)
+    assert status == "converged" and z == pytest.approx(sign * np.array([0.0, -1.5]), abs=1e-9)
+    assert all(sign * c[0] >= 0.0 for c in calls)
+
+
+def test_truncated_step_by_hand():
+    J, r = np.diag([3.0, 1.0]), np.array([3.0, 1.0])
+    assert _truncated_step(J, r, 1, 0.0) == pytest.approx([-1.0, 0.0])        # leading direction
+    assert _truncated_step(J, r, 2, 0.0) == pytest.approx([-1.0, -1.0])
+    assert _truncated_step(J, r, 1, 1.0) == pytest.approx([-0.9, 0.0])        # 3·3/(9+1)
+    # a singular value below 1e-5·σmax is not a direction even if the rank allows it
+    assert _truncated_step(np.diag([3.0, 2.9e-5]), r, 2, 0.0) == pytest.approx([-1.0, 0.0])
+    assert _truncated_step(np.diag([3.0, 3.1e-5]), r, 2, 0.0)[1] == pytest.approx(-1 / 3.1e-5)
+    assert _truncated_step(np.zeros((2, 2)), r, 2, 0.0) == pytest.approx([0.0, 0.0])
+
+
+def test_lm_truncated_rank_moves_only_along_the_leading_direction():
+    # J = diag(2, 1): rank 1 keeps the σ = 2 direction: z0 reaches 1, z1 stays at 0
+    f, _ = _counted(lambda z, jac=True: (np.array([2 * (z[0] - 1), z[1] - 1]), np.diag([2.0, 1.0])))
+    z, _, status, _ = lm_loop(f, np.zeros(2), -INF2, INF2, 50, truncate_rank=1)
+    assert z == pytest.approx([1.0, 0.0], abs=1e-9)
+    z, _, _, _ = lm_loop(f, np.zeros(2), -INF2, INF2, 50, truncate_rank=2)
+    assert z == pytest.approx([1.0, 1.0], abs=1e-9)
+
+
+def test_lm_singular_damped_system_falls_back_to_the_minimum_norm_step():
+    # r(s), s = z0 + z1: gentle ε(s − 1e6) up to s_b = 1e6 − 1, then steep (s − s_b) − ε. Plain
+    # damping starts at λ = 1e-6·2ε²·… ≈ 1e-18; the first step lands at s ≈ s_b + ½ (accepted),
+    # where JᵀJ = [[1, 1], [1, 1]] and λ ≪ eps: JᵀJ + λI is exactly singular. The least-squares
+    # fallback then takes the minimum-norm Gauss–Newton step: straight to s = s_b + ε, z0 = z1.
+    eps, sb = 1e-6, 1e6 - 1.0
+
+    def fun(z, jac=True):
+        s = z[0] + z[1]
+        if s <= sb:
+            return np.array([eps * (s - 1e6)]), np.array([[eps, eps]])
+        return np.array([(s - sb) - eps]), np.array([[1.0, 1.0]])
+    f, calls = _counted(fun)
+    z, _, status, _ = lm_loop(f, np.zeros(2), -INF2, INF2, 20, marquardt=False)
+    assert calls[1].sum() - sb == pytest.approx(0.5, abs=1e-3)
+    # along (1, 1) (the minimum-norm direction of the singular system), not a clipped full step
+    assert calls[2][0] - calls[2][1] == pytest.approx(calls[1][0] - calls[1][1], abs=1e-9)
+    assert calls[2].sum() == pytest.approx(sb + eps, abs=1e-8)
+    assert status == "converged" and z.sum() == pytest.approx(sb + eps, abs=1e-8)
+
+
+def test_lm_stop_callable_ends_at_the_caller_tolerance():
+    f, calls = _counted(lambda z, jac=True: (z - 3.0, np.eye(1)))
+    z, its, status, msg = lm_loop(f, np.zeros(1), -np.inf * np.ones(1), np.inf * np.ones(1), 50,
+                                  stop=lambda r: abs(r[0]) < 1e-3)
+    # z1 = 3/(1 + 1e-6): |r| = 3e-6 < 1e-3 after one step; the loop checks before stepping again
+    assert status == "converged" and msg == "tolerances met" and its == 1 and len(calls) == 2
+    z, its, status, _ = lm_loop(f, np.zeros(1), -np.inf * np.ones(1), np.inf * np.ones(1), 50,
+                                stop=lambda r: False)
+    assert status == "converged" and z == pytest.approx([3.0], abs=1e-12)
+
+
+# ---------------------------------------------------------------- the MathematicalProgram loop
+def _plain(fun):
+    calls = []
+
+    def f(z):
+        calls.append(np.array(z, float).copy())
+        return fun(z)
+    return f, calls
+
+
+def test_trust_region_doubles_while_steps_fill_it():
+    # r = z − 10 from 0, radius 1: steps 1, 2, 4 (each fills the box, ρ = 1), then 3 (the minimum)
+    f, calls = _plain(lambda z: (z - 10.0, np.eye(1)))
+    z, its, status, _ = mp_trust_region_loop(f, np.zeros(1), -np.inf * np.ones(1),
+                                             np.inf * np.ones(1), 50)
+    assert np.array(calls)[:5, 0] == pytest.approx([0.0, 1.0, 3.0, 7.0, 10.0], abs=1e-6)
+    assert status == "converged" and z == pytest.approx([10.0], abs=1e-7)
+
+
+def test_trust_region_shrinks_by_a_quarter_after_a_rejected_step():
+    # linear up to 0.5, then a steep quadratic wall: the trial at 1 is rejected (radius → ¼), 0.25
+    # accepted and fills the box (→ ½), 0.75 rejected (→ ⅛), 0.375 accepted (→ ¼), 0.625 …
+    def fun(z):
+        w = max(z[0] - 0.5, 0.0)
+        return np.array([z[0] - 10.0 + 1000.0 * w * w]), np.array([[1.0 + 2000.0 * w]])
+    f, calls = _plain(fun)
+    z, _, status, _ = mp_trust_region_loop(f, np.zeros(1), -np.inf * np.ones(1),
+                                           np.inf * np.ones(1), 100)
+    assert np.array(calls)[:6, 0] == pytest.approx([0.0, 1.0, 0.25, 0.75, 0.375, 0.625], abs=1e-6)
+    y = (-1.0 + np.sqrt(1.0 + 4000.0 * 9.5)) / 2000.0      # root of 1000 y² + y − 9.5
+    assert status == "converged" and z == pytest.approx([0.5 + y], abs=1e-7)
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_trust_region_steps_stop_at_the_parameter_bounds(sign):
+    f, calls = _plain(lambda z: (z - sign * 10.0, np.eye(1)))
+    lower = np.array([-2.5 if sign < 0 else -np.inf])
+    upper = np.array([2.5 if sign > 0 else np.inf])
+    z, _, status, msg = mp_trust_region_loop(f, np.zeros(1), lower, upper, 50)
+    assert np.array(calls)[:3, 0] == pytest.approx(sign * np.array([0.0, 1.0, 2.5]), abs=1e-6)
+    assert all(lower[0] - 1e-9 <= c[0] <= upper[0] + 1e-9 for c in calls)
+    assert status == "converged" and z == pytest.approx([sign * 2.5], abs=1e-7), msg
+
+
+def test_trust_region_truncated_rank_keeps_the_weak_direction_still():
+    f, _ = _plain(lambda z: (np.array([2 * (z[0] - 1), z[1] - 1]), np.diag([2.0, 1.0])))
+    z, _, status, _ = mp_trust_region_loop(f, np.zeros(2), -INF2, INF2, 50, truncate_rank=1)
+    assert status == "converged" and z == pytest.approx([1.0, 0.0], abs=1e-6)
+
+
+# ---------------------------------------------------------------- SNOPT on the whole problem
+def test_snopt_solves_a_bounded_linear_least_squares_problem():
+    M, b = np.array([[1.0, 1.0], [0.0, 1.0]]), np.array([-4.0, 1.0])
+    fun = lambda z, jac=True: (M @ z - b, M)   # noqa: E731
+    z, _, status, msg = snopt_solve(fun, np.array([1.0, 0.0]), -INF2, INF2, 100)
+    assert status == "converged" and z == pytest.approx([-5.0, 1.0], abs=1e-6), msg
+    # z0 ≥ 0: held at 0, z1 = −1.5 (see the LM case above); the returned cost is checked at zs
+    z, _, status, msg = snopt_solve(fun, np.array([1.0, 0.0]), np.array([0.0, -np.inf]), INF2, 100)
+    assert z == pytest.approx([0.0, -1.5], abs=1e-6), msg
+
+
+def test_snopt_rosenbrock_minimum_and_its_iteration_limit():
+    z, _, status, msg = snopt_solve(_rosenbrock, np.array([-1.2, 1.0]), -INF2, INF2, 500)
+    assert status == "converged" and z == pytest.approx([1.0, 1.0], abs=1e-5), msg
+    z, its, status, msg = snopt_solve(_rosenbrock, np.array([-1.2, 1.0]), -INF2, INF2, 2)
+    assert status == "max_iterations" and its == 2, msg
