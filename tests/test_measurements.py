@@ -273,3 +273,245 @@ def test_writer_failures_leave_no_file(tmp_path, monkeypatch):
     with pytest.raises(InputError, match="disk full; nothing written"):
         write_measurements(out, good)
     assert out.read_bytes() == before and os.listdir(tmp_path) == ["new.csv"]
+
+
+# ----------------------------------------------------------------------------------------------
+# Every plausibility threshold from both sides: a real, valid file just inside is accepted, one
+# just outside refused (the module docstring states each threshold).
+_JOINTS_WIDE = np.array([[10.0, -20.0, 30.0, -40.0, 50.0, -60.0]]) + np.arange(6)[:, None]
+_EUL_WIDE = np.array([[15.0, -25.0, 35.0]]) + np.arange(6)[:, None]
+_POS_MM = np.array([[1000.0, 200.0, 300.0]]) + 10.0 * np.arange(6)[:, None]
+
+
+def _pose_file(tmp_path, q=_JOINTS_WIDE, p=_POS_MM, eul=_EUL_WIDE, units=("deg", "mm", "deg"),
+               name="near.csv", comments=()):
+    ju, pu, eu = units
+    n = q.shape[1]
+    head = ",".join(["pose", *[f"j{i + 1}_{ju}" for i in range(n)],
+                     *[f"{c}_{pu}" for c in "xyz"], *[f"r{c}_{eu}" for c in "xyz"]])
+    rows = [",".join([str(k + 1), *[f"{v:.10g}" for v in (*q[k], *p[k], *eul[k])]])
+            for k in range(len(q))]
+    return _write(tmp_path, [*comments, head, *rows], name)
+
+
+def _small(rows=6, top=1.0):
+    """rows × 6 (or 3) values within ±1 whose largest |value| is ``top`` (row 1, first column)."""
+    v = np.linspace(-0.9, 0.9, rows)[:, None] * np.linspace(0.5, 1.0, 6)[None]
+    v[0, 0] = top
+    return v
+
+
+@pytest.mark.parametrize("top, refused", [(2 * math.pi - 1e-3, True), (2 * math.pi + 0.02, False),
+                                          (-(2 * math.pi - 1e-3), True)])
+def test_radians_in_degree_joint_columns_threshold_is_2pi(tmp_path, ur10, top, refused):
+    path = _pose_file(tmp_path, q=_small(top=top))
+    if refused:
+        _raises(path, "looks like radians", "line 2", "pose 1", "'j1_deg'", geometry=ur10)
+    else:
+        assert read_measurements(path, geometry=ur10).q[0, 0] == pytest.approx(math.radians(top))
+
+
+@pytest.mark.parametrize("rows, refused", [(4, False), (5, True)])
+def test_radians_in_degree_columns_needs_five_rows(tmp_path, ur10, rows, refused):
+    path = _pose_file(tmp_path, q=_small(rows), p=_POS_MM[:rows], eul=_EUL_WIDE[:rows])
+    if refused:
+        _raises(path, "looks like radians", geometry=ur10)
+    else:
+        assert len(read_measurements(path, geometry=ur10)) == rows
+    eul = _small(rows)[:, :3]
+    path = _pose_file(tmp_path, p=_POS_MM[:rows], q=_JOINTS_WIDE[:rows], eul=eul, name="e.csv")
+    if refused:
+        _raises(path, "looks like radians", "Euler", geometry=ur10)
+    else:
+        assert len(read_measurements(path, geometry=ur10)) == rows
+
+
+@pytest.mark.parametrize("top, refused", [(2 * math.pi - 1e-3, True), (2 * math.pi + 0.02, False)])
+def test_radians_in_degree_euler_columns_threshold_is_2pi(tmp_path, ur10, top, refused):
+    path = _pose_file(tmp_path, eul=_small(top=top)[:, :3])
+    if refused:
+        _raises(path, "looks like radians in a _deg column", "'rx_deg'", "line 2",
+                geometry=ur10)
+    else:
+        assert len(read_measurements(path, geometry=ur10)) == 6
+
+
+@pytest.mark.parametrize("top, refused", [(2 * math.pi - 1e-6, False), (2 * math.pi + 1e-6, True),
+                                          (-(2 * math.pi + 1e-6), True)])
+def test_degrees_in_radian_euler_columns_threshold_is_2pi(tmp_path, ur10, top, refused):
+    eul = np.radians(_EUL_WIDE)
+    eul[2, 1] = top
+    path = _pose_file(tmp_path, eul=eul, units=("deg", "mm", "rad"))
+    if refused:
+        _raises(path, "looks like degrees in a _rad column", "line 4", "pose 3", "'ry_rad'",
+                geometry=ur10)
+    else:
+        assert len(read_measurements(path, geometry=ur10)) == 6
+
+
+@pytest.mark.parametrize("largest_mm, refused", [(9.99, True), (10.01, False)])
+def test_metres_in_mm_columns_threshold_is_10_mm(tmp_path, ur10, largest_mm, refused):
+    p = np.full((6, 3), 1.0) + 0.1 * np.arange(6)[:, None]     # all within 10 mm of the origin
+    p[3] = [largest_mm, 0.0, 0.0]
+    path = _pose_file(tmp_path, p=p)
+    if refused:
+        _raises(path, "looks like metres", "line 5", "pose 4", "'x_mm'", geometry=ur10)
+    else:
+        assert len(read_measurements(path, geometry=ur10)) == 6
+
+
+def _scaled(geometry, factor):
+    """The chain with every link offset scaled (its reach scales with it)."""
+    def scale(X):
+        X = X.copy()
+        X[:3, 3] *= factor
+        return X
+    import dataclasses
+    return dataclasses.replace(geometry, joints=tuple(dataclasses.replace(j, X_PJ=scale(j.X_PJ))
+                                                      for j in geometry.joints),
+                               X_LF=scale(geometry.X_LF))
+
+
+@pytest.mark.parametrize("reach, refused", [(0.29, False), (0.31, True)])
+def test_metres_in_mm_check_applies_to_robots_reaching_at_least_300_mm(tmp_path, ur10, reach,
+                                                                        refused):
+    small = _scaled(ur10, reach / ur10.reach)
+    assert small.reach == pytest.approx(reach)
+    path = _pose_file(tmp_path, p=np.full((6, 3), 2.0) + 0.1 * np.arange(6)[:, None])
+    if refused:
+        _raises(path, "looks like metres", geometry=small)
+    else:
+        assert len(read_measurements(path, geometry=small)) == 6
+
+
+@pytest.mark.parametrize("coordinate_m, refused", [(99.9, False), (100.1, True), (-100.1, True)])
+def test_millimetres_in_metre_columns_threshold_is_100_m(tmp_path, ur10, coordinate_m, refused):
+    p = _POS_MM / 1000.0
+    p[4, 2] = coordinate_m
+    path = _pose_file(tmp_path, p=p, units=("deg", "m", "deg"))
+    if refused:
+        _raises(path, "looks like millimetres", "line 6", "pose 5", "'z_m'", geometry=ur10)
+    else:
+        assert read_measurements(path, geometry=ur10).X_MR[4, 2, 3] == pytest.approx(coordinate_m)
+
+
+@pytest.mark.parametrize("value, refused", [(360.0, False), (-360.0, False), (360.001, True),
+                                            (-360.001, True)])
+def test_joint_limit_from_both_sides(tmp_path, ur10, value, refused):
+    q = _JOINTS_WIDE.copy()
+    q[1, 3] = value                                   # the UR10's limits are ±360°
+    path = _pose_file(tmp_path, q=q)
+    if refused:
+        _raises(path, "line 3", "pose 2", "'j4_deg'", "outside the limits [-360, 360]",
+                geometry=ur10)
+    else:
+        assert read_measurements(path, geometry=ur10).q[1, 3] == pytest.approx(math.radians(value))
+
+
+@pytest.mark.parametrize("norm, refused", [(1.0009, False), (0.9991, False), (1.0011, True),
+                                           (0.9989, True)])
+def test_quaternion_norm_tolerance_from_both_sides(tmp_path, norm, refused):
+    q = np.array([0.5, 0.5, 0.5, 0.5]) * norm            # a 120° turn about (1, 1, 1)
+    lines = ["pose,j1_rad,x_m,y_m,z_m,qw,qx,qy,qz",
+             "1,0.1,1,2,3," + ",".join(f"{v:.10g}" for v in q)]
+    path = _write(tmp_path, lines)
+    if refused:
+        _raises(path, "line 2", "pose 1", "'qw'", f"norm {norm:.6g}, not 1")
+    else:
+        R = read_measurements(path).X_MR[0, :3, :3]      # normalised: x → y → z → x
+        np.testing.assert_allclose(R, [[0, 0, 1], [1, 0, 0], [0, 1, 0]], atol=1e-12)
+
+
+@pytest.mark.parametrize("column, inside, outside", [
+    ("j1_rad", "999.9", "1000.1"),       # SANITY_LIMITS (SI): joints 1e3 rad
+    ("x_m", "99999", "100001"),          # positions 1e5 m
+    ("rx_rad", "-999.9", "-1000.1"),     # Euler angles 1e3 rad
+])
+def test_sanity_limits_from_both_sides(tmp_path, column, inside, outside):
+    head = "pose,j1_rad,x_m,y_m,z_m,rx_rad,ry_rad,rz_rad"
+    c = head.split(",").index(column)
+
+    def row(v):
+        f = "1,0.5,1,2,3,0.1,0.2,0.3".split(",")
+        f[c] = v
+        return ",".join(f)
+    assert len(read_measurements(_write(tmp_path, [head, row(inside)]))) == 1
+    _raises(_write(tmp_path, [head, row(outside)]), "line 2", "pose 1", repr(column),
+            "implausible value")
+
+
+def test_an_indented_comment_is_skipped_and_lines_still_counted(tmp_path):
+    lines = _base_lines(3)
+    lines.insert(4, "   # an indented comment between rows")
+    lines.insert(5, "\t# and one after a tab")
+    m = read_measurements(_write(tmp_path, lines))
+    assert m.pose_ids.tolist() == [1, 2, 3]
+    path = _write(tmp_path, _set(lines, 7, "x_mm", "abc"))       # pose 2, now on line 7
+    _raises(path, "line 7", "pose 2", "'x_mm'")
+    # a '#' that does not start the line is data (a bad number), not a comment
+    _raises(_write(tmp_path, lines[:4] + ["1 # not a comment" + lines[3][1:]] + lines[4:]),
+            "line 5", "'pose'", "not an integer")
+
+
+def test_a_gap_in_the_joint_columns_is_refused_naming_the_missing_column(tmp_path):
+    path = _write(tmp_path, _header(_base_lines(), "j3_deg", "j7_deg"))
+    _raises(path, "line 3", "'j3_deg'", "missing column", "j1..j6")
+    lines = ["pose,j1_deg,j2_deg,j4_deg,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg",
+             "1,1,2,4,1,2,3,10,20,30"]
+    _raises(_write(tmp_path, lines), "line 1", "'j3_deg'", "missing column", "j1..j3")
+
+
+def test_a_missing_j1_is_refused(tmp_path):
+    lines = ["pose,j2_deg,j3_deg,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg", "1,2,3,1,2,3,10,20,30"]
+    _raises(_write(tmp_path, lines), "line 1", "'j1_deg'", "missing column")
+    _raises(_write(tmp_path, ["pose,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg", "1,1,2,3,10,20,30"]),
+            "line 1", "'j1_deg'", "missing column")
+
+
+def test_cell_and_line_length_limits_from_both_sides(tmp_path):
+    from drake_calib.io.measurements import MAX_CELL, split_csv_rows
+    assert MAX_CELL == 1000
+    ok = "0" * 999 + "1"                                      # 1000 characters: a valid 1
+    assert split_csv_rows("f", f"a,{ok}\n")[0][1][1] == ok
+    with pytest.raises(InputError, match="field 2 has 1001 characters"):
+        split_csv_rows("f", f"a,0{ok}\n")
+    wide = ",".join(["1"] * 32000)                            # 63 999 characters in one line
+    assert len(split_csv_rows("f", wide + "1")[0][1]) == 32000     # 64 000: the limit
+    with pytest.raises(InputError, match="64001 characters in one line"):
+        split_csv_rows("f", wide + ",1")
+
+
+def test_row_count_limit_from_both_sides():
+    from drake_calib.io.measurements import MAX_ROWS, split_csv_rows
+    assert MAX_ROWS == 1_000_000
+    text = "h\n" + "1\n" * MAX_ROWS                            # a header and 10⁶ data rows
+    assert len(split_csv_rows("f", text)) == MAX_ROWS + 1
+    with pytest.raises(InputError, match="more than 1000000 data rows"):
+        split_csv_rows("f", text + "1\n")
+
+
+@pytest.mark.parametrize("text, value", [("-491.67", -491.67), ("1e-3", 1e-3), (".5", 0.5),
+                                         ("5.", 5.0), ("+2E+2", 200.0), (" 7 ", 7.0)])
+def test_parse_number_accepts_strict_decimals(text, value):
+    from drake_calib.io.measurements import parse_number
+    assert parse_number(text) == value
+
+
+@pytest.mark.parametrize("text, reason", [("", "missing value"), ("  ", "missing value"),
+                                          ("-49_1.67", "not a number"), ("0x10", "not a number"),
+                                          ("infinity", "not finite"), ("-NaN", "not finite"),
+                                          ("1e999", "overflows"), ("1e", "not a number")])
+def test_parse_number_refuses_the_rest(text, reason):
+    from drake_calib.io.measurements import parse_number
+    with pytest.raises(ValueError, match=reason):
+        parse_number(text)
+
+
+@pytest.mark.parametrize("pid, ok", [("9" * 18, True), ("-" + "9" * 18, True), ("9" * 19, False)])
+def test_pose_id_has_at_most_18_digits(tmp_path, pid, ok):
+    path = _write(tmp_path, ["pose,j1_rad,x_m,y_m,z_m,rx_rad,ry_rad,rz_rad",
+                             f"{pid},0.5,1,2,3,0.1,0.2,0.3"])
+    if ok:
+        assert read_measurements(path).pose_ids.tolist() == [int(pid)]
+    else:
+        _raises(path, "line 2", "'pose'", "pose id out of range")
