@@ -24,6 +24,11 @@ needs_dask = pytest.mark.skipif(importlib.util.find_spec("distributed") is None,
                                 reason="Dask is not installed (pip install -e '.[test]')")
 
 ROOT = Path(__file__).resolve().parents[1]
+# mutmut (make mutate) runs the suite on a copy whose package records which test reaches which
+# function; study processes started here (Dask workers, a CLI interrupted with Ctrl-C) run that
+# package outside mutmut's control. `make test` runs them.
+not_under_mutmut = pytest.mark.skipif("MUTANT_UNDER_TEST" in os.environ,
+                                      reason="separate study processes under mutmut")
 # ~1 s per run: few poses, short dwells, a 2 ms plant step (all poses still settle)
 TINY = """\
 base: {num_validation: 2, samples_per_pose: 2, dwell_time_s: 0.8, move_time_s: 0.6,
@@ -100,6 +105,7 @@ def test_local_cluster_writes_a_whole_csv_a_figure_and_one_json_document(local, 
 
 
 @needs_dask
+@not_under_mutmut
 def test_interrupted_study_resumes_only_the_missing_runs_with_identical_rows(local, tmp_path,
                                                                             capsys):
     """Ctrl-C (SIGINT to the process group, as a terminal sends it) on a one-worker study, then
@@ -145,6 +151,7 @@ def _free_port():
 
 
 @needs_dask
+@not_under_mutmut
 def test_real_scheduler_and_two_workers_give_the_same_rows(local, tmp_path, capsys):
     """`dask scheduler` + two `dask worker` processes on 127.0.0.1, started and always stopped
     here; the study connects with --scheduler, first for 3 runs (--max-runs), then the rest."""

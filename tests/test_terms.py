@@ -150,3 +150,81 @@ def test_term_dicts_round_trip():
     with pytest.raises(InputError, match="list of joint numbers"):
         term_from_dict({"type": "Compliance", "joints": ["2"]}, "f")
     assert resolve_terms([TrackerScale()], model().geometry) == [DHErrors(), TrackerScale()]
+
+
+# ----------------------------------------------------------------------------------------------
+# Hayati β: the tilt a DH table cannot hold. The "actual" robot is written here by hand (the DH
+# link transforms with Ry(β) inserted where Hayati (1983) puts it), independent of the model's
+# op chain; the model must reproduce it (both conventions), and an identification must recover β
+# with the Hayati term and fail to explain the data without it.
+def _Ry(b):
+    c, s = np.cos(b), np.sin(b)
+    return np.array([[c, 0, s, 0], [0, 1, 0, 0], [-s, 0, c, 0], [0, 0, 0, 1.0]])
+
+
+def _hand_fk(table, q, tilts):
+    """X_MB · Π A_i · X_ER with Ry(β) right after Rx(α_i) of row i (modified: Rx(α) Ry(β) Tx(a)
+    Rz(θ) Tz(d); standard: Rz(θ) Tz(d) Tx(a) Rx(α) Ry(β))."""
+    from drake_calib.model.dh import link_transform
+    X = X_MB.copy()
+    for i in range(table.num_joints):
+        A = link_transform(table.convention, table.alpha[i], table.a[i], table.d[i],
+                           q[i] + table.theta[i])
+        if i in tilts:
+            if table.convention == "modified":     # Rx(α)·Ry(β)·[Tx(a)·Rz·Tz]
+                ca, sa = np.cos(table.alpha[i]), np.sin(table.alpha[i])
+                Rx = np.array([[1, 0, 0, 0], [0, ca, -sa, 0], [0, sa, ca, 0], [0, 0, 0, 1.0]])
+                A = Rx @ _Ry(tilts[i]) @ Rx.T @ A
+            else:
+                A = A @ _Ry(tilts[i])
+        X = X @ A
+    return X @ X_ER
+
+
+@pytest.mark.parametrize("robot, names, rows", [("ur10", ["beta2", "beta3"], [2, 3]),
+                                                ("ur5", ["beta2", "beta3"], [1, 2])])
+def test_hayati_beta_is_ry_after_rx_alpha_in_both_conventions(robot, names, rows):
+    m = model(Hayati(), robot=robot)
+    assert m.parameters.names[36:] == names
+    t = m.table
+    assert all(abs(np.sin(t.alpha[i])) < 1e-9 for i in rows)      # the parallel rows
+    e = m.zero()
+    e[m.parameters.index(names[0])], e[m.parameters.index(names[1])] = 0.02, -0.013
+    for q in Q:
+        np.testing.assert_allclose(m.poses(q, e)[0], _hand_fk(t, q, {rows[0]: 0.02,
+                                                                    rows[1]: -0.013}),
+                                   atol=1e-13)
+    # a β of one row does not act like the other's
+    e2 = m.zero()
+    e2[m.parameters.index(names[1])] = 0.02
+    assert np.abs(m.poses(Q, e2)[:, :3, 3] - m.poses(Q, e)[:, :3, 3]).max() > 1e-3
+
+
+@pytest.mark.parametrize("robot", ["ur10", "ur5"])
+def test_hayati_recovers_a_tilt_of_parallel_axes_that_dh_cannot_hold(robot):
+    from drake_calib.estimation.problem import CalibrationProblem
+    from drake_calib.estimation.solvers import identify
+    from drake_calib.model.synthetic import random_configurations
+    m = model(Hayati(), robot=robot)
+    row = 2 if m.table.convention == "modified" else 1       # joint 3's axis tilted against 2's
+    beta = np.radians(0.3)
+    q = random_configurations(m, 40, np.random.default_rng(11))
+    X = np.array([_hand_fk(m.table, qk, {row: beta}) for qk in q])
+    res = identify(CalibrationProblem(m, q, X_meas=X))
+    assert res.success
+    assert res.e[m.parameters.index("beta2")] == pytest.approx(beta, abs=1e-8)
+    assert np.abs(m.poses(q, res.e)[:, :3, 3] - X[:, :3, 3]).max() < 1e-8      # m
+    dh = model(robot=robot)
+    res = identify(CalibrationProblem(dh, q, X_meas=X))
+    # without β the best DH fit leaves residuals far above a tracker's 0.01 mm
+    assert np.abs(dh.poses(q, res.e)[:, :3, 3] - X[:, :3, 3]).max() > 1e-4
+
+
+def test_harmonics_on_two_joints_read_each_its_own_joint():
+    m = model(Harmonics([2, 4]))
+    P, e = m.parameters, m.zero()
+    e[P.indices(["hs2", "hc2", "hs4", "hc4"])] = [1e-3, 2e-3, -3e-3, 4e-3]
+    q_eff = Q.copy()
+    q_eff[:, 1] += 1e-3 * np.sin(Q[:, 1]) + 2e-3 * np.cos(Q[:, 1])
+    q_eff[:, 3] += -3e-3 * np.sin(Q[:, 3]) + 4e-3 * np.cos(Q[:, 3])
+    np.testing.assert_allclose(m.poses(Q, e), model().poses(q_eff), atol=1e-14)
