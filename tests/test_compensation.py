@@ -244,3 +244,132 @@ def test_missing_files_and_bad_frame(tmp_path):
         compensate(CAL, TARGETS[:1], frame="tool")
     with pytest.raises(InputError, match="q_start"):
         compensate(CAL, TARGETS[:1], np.zeros(5))
+
+
+# ----------------------------------------------------------------------------------------------
+# Predicted std against its meaning, seeding, the file path with joint columns, refinement that
+# fails on the calibrated model.
+def _cal_base_covariance(var_x=1e-6, var_gamma=1e-8):
+    """CAL's errors with a zero base error, and a covariance on base_x and base_gamma only: the
+    marker then moves by δx (no rotation) and turns by δγ about the base z axis, moving by δγ·ρ
+    (ρ its distance from that axis): position std √(var_x + var_γ ρ²), rotation std √var_γ."""
+    names = MODEL.parameters.names
+    e = CAL.e.copy()
+    e[[names.index(f"base_{c}") for c in ("x", "y", "z", "alpha", "beta", "gamma")]] = 0.0
+    C = np.zeros((P, P))
+    C[names.index("base_x"), names.index("base_x")] = var_x
+    C[names.index("base_gamma"), names.index("base_gamma")] = var_gamma
+    return Calibration(MODEL, e, C, np.array(["identified"] * P))
+
+
+def _expected_std(cal, q, var_x=1e-6, var_gamma=1e-8):
+    p_B = (np.linalg.inv(X_MB) @ MODEL.poses(q, cal.e)[0])[:3, 3]
+    return math.sqrt(var_x + var_gamma * (p_B[0] ** 2 + p_B[1] ** 2)), math.sqrt(var_gamma)
+
+
+def test_predicted_position_and_rotation_std_are_each_their_own():
+    cal = _cal_base_covariance()
+    for r in compensate(cal, TARGETS[:3], Q[0], max_correction_deg=5.0):
+        pos, rot = _expected_std(cal, r.q)
+        assert pos > 3 * rot                               # distinguishable: ρ is ~1 m
+        assert r.pred_position_std == pytest.approx(pos, rel=1e-9)
+        assert r.pred_angle_std == pytest.approx(rot, rel=1e-9)
+        assert r.angle_error < 1e-9 and r.position_error < 1e-9
+
+
+def test_position_std_bound_from_both_sides():
+    cal = _cal_base_covariance()
+    ok = compensate(cal, TARGETS[:1], Q[0], max_correction_deg=5.0)[0]
+    std_mm = ok.pred_position_std * 1e3
+    assert not compensate(cal, TARGETS[:1], Q[0], max_correction_deg=5.0,
+                          max_position_std_mm=std_mm * (1 + 1e-6))[0].refused
+    r = compensate(cal, TARGETS[:1], Q[0], max_correction_deg=5.0,
+                   max_position_std_mm=std_mm * (1 - 1e-6))[0]
+    assert r.refused and f"predicted position std {std_mm:.4g} mm exceeds" in r.reasons[0]
+
+
+def test_correction_bound_from_both_sides():
+    ok = compensate(CAL, TARGETS[:1], Q[0], max_correction_deg=5.0)[0]
+    corr = np.degrees(np.abs(ok.correction))
+    j = int(np.argmax(corr))
+    assert not compensate(CAL, TARGETS[:1], Q[0], max_correction_deg=corr[j] * (1 + 1e-6))[0].refused
+    r = compensate(CAL, TARGETS[:1], Q[0], max_correction_deg=corr[j] * (1 - 1e-6))[0]
+    assert r.refused and f"correction {corr[j]:.4g} deg on j{j + 1} " in r.reasons[0]
+
+
+def test_accepted_solutions_seed_the_next_target_refused_ones_do_not():
+    # target a from an explicit current configuration (a non-default branch); target b near it:
+    # b's branch must be the one nearest a's solution, not the one nearest the default start
+    rest = np.zeros(6)
+    branches = ur_analytic_ik(TABLE, TARGETS[0])
+    qa = branches[np.argmax(np.abs(branches - rest).max(axis=1))]   # far from the default start
+    qb = qa + np.array([0.05, -0.04, 0.03, 0.05, -0.05, 0.04])
+    Xa, Xb = forward_kinematics(TABLE, qa), forward_kinematics(TABLE, qb)
+    from drake_calib.tasks.ik import rank_branches
+    from_rest = rank_branches(ur_analytic_ik(TABLE, Xb), rest, MODEL.geometry.lower,
+                              MODEL.geometry.upper)[0]
+    assert np.abs(from_rest - qb).max() > 0.5                        # the test can fail
+    res = compensate(CAL, np.array([Xa, Xb]), None, q_current=[qa, None], max_correction_deg=5.0)
+    assert not any(r.refused for r in res)
+    assert np.abs(res[0].q_nominal - qa).max() < 1e-7
+    assert np.abs(res[1].q_nominal - qb).max() < 1e-7
+    # a refused target (its correction above the bound) does not seed the next one
+    tight = compensate(CAL, np.array([Xa]), None, q_current=[qa], max_correction_deg=5.0)[0]
+    bound = np.degrees(np.abs(tight.correction)).max() * (1 - 1e-6)
+    res = compensate(CAL, np.array([Xa, Xb]), rest, q_current=[qa, None],
+                     max_correction_deg=bound)
+    assert res[0].refused
+    assert np.abs(res[1].q_nominal - from_rest).max() < 1e-7 or res[1].q_nominal is None
+
+
+def test_compensate_file_reads_joint_columns_and_marker_frame(tmp_path, model_file):
+    cal = load_model(model_file)
+    table = cal.model.geometry.dh
+    branches = ur_analytic_ik(table, forward_kinematics(table, Q[1]))
+    other = branches[np.argmax(np.abs(branches - Q[1]).max(axis=1))]
+    X_flange = np.array([forward_kinematics(table, q) for q in (Q[1], Q[2])])
+    X_marker = flange_to_marker_target(cal, X_flange)
+    tg, out = tmp_path / "targets.csv", tmp_path / "joints.csv"
+    # row 1 names a far branch as its current configuration, row 2 none (the previous solution)
+    tg.write_text(_targets_csv(X_marker, ["A", "B"], q=[other, None]))
+    res = compensate_file(model_file, tg, out, frame="marker", q_start=Q[2],
+                          max_correction_deg=5.0)
+    # (the marker targets hold the calibrated frames: the nominal branch is near, not at, other)
+    assert np.abs(res[0].q_nominal - other).max() < 0.1 < np.abs(res[0].q_nominal - Q[1]).max()
+    from drake_calib.tasks.ik import rank_branches
+    b2 = ur_analytic_ik(table, np.linalg.inv(cal.model.X_MB) @ X_marker[1]
+                        @ np.linalg.inv(cal.model.X_ER))
+    assert np.abs(res[1].q_nominal - rank_branches(b2, res[0].q)[0]).max() < 1e-7
+    reached = cal.model.poses(np.array([r.q for r in res]), cal.e)
+    assert _errors(reached, X_marker)[0] < 1e-9                      # marker targets, in M
+    text = out.read_text()
+    assert "(marker targets)" in text.splitlines()[0]
+    rows = [ln.split(",") for ln in text.splitlines()[1:]]
+    head = rows[0]
+    for r, row in zip(res, rows[1:]):
+        vals = dict(zip(head, row))
+        assert float(vals["pred_pos_std_mm"]) == pytest.approx(r.pred_position_std * 1e3, rel=1e-9)
+        assert float(vals["pred_rot_std_deg"]) == pytest.approx(math.degrees(r.pred_angle_std),
+                                                                rel=1e-9)
+        assert float(vals["nominal_j1_deg"]) == pytest.approx(math.degrees(r.q_nominal[0]))
+    # the same file read as flange targets (in the base frame) lies far out of reach
+    with pytest.raises(InputError, match="line 3 \\(target A\\): refused: unreachable"):
+        compensate_file(model_file, tg, tmp_path / "f.csv", q_start=Q[2], max_correction_deg=5.0)
+
+
+def test_a_target_the_nominal_arm_reaches_but_the_calibrated_one_cannot_is_refused():
+    # the arm stretched (elbow at 0): the nominal arm reaches the target exactly; the calibrated
+    # one, its upper arm 5 mm shorter, falls short of it: refinement cannot converge (within
+    # ±0.5 rad of the configuration: another branch would reach it, turned by 174° on j6)
+    names = MODEL.parameters.names
+    e = np.zeros(P)
+    e[names.index("a2")] = 5e-3           # a2 = −612 mm: +5 mm shortens the upper arm
+    cal = Calibration(MODEL, e, np.eye(P) * 1e-10, np.array(["identified"] * P))
+    q = np.array([0.3, -0.7, 0.0, 0.4, 1.1, 0.2])
+    X = forward_kinematics(TABLE, q)
+    r = compensate(cal, X[None], q, max_correction_deg=90.0, lower=q - 0.5, upper=q + 0.5)[0]
+    assert r.refused and r.reasons[0].startswith("unreachable: refinement on the calibrated "
+                                                 "model"), r.reasons
+    assert np.abs(r.q_nominal - q).max() < 1e-9      # the nominal arm reached it
+    # it stops short by about the 5 mm the upper arm lacks
+    assert 1e-3 < r.position_error < 6e-3 and f"error {r.position_error * 1e3:.3g} mm" in r.reasons[0]
