@@ -355,3 +355,39 @@ def test_general_ik_restarts_and_refuses():
     out_of_reach[:3, 3] = [3.0, 0.0, 0.5]
     q, info = solve_ik(model, model.zero(), out_of_reach, q_true)
     assert not info.converged and info.position_error > 1.0
+
+
+def test_a_branch_whose_refined_joints_leave_the_limits_is_passed_over_for_a_later_one():
+    """The least-motion UR branch lies inside the limits, but its refinement on the calibrated
+    model crosses one (a limit set between the nominal and the refined value of a joint): the
+    next branch is refined and returned, inside the limits and on the target."""
+    model, e = calibrated_model("ur10")
+    rng = np.random.default_rng(5)
+    while True:
+        q_true = rng.uniform(-np.pi, np.pi, 6)
+        if well_conditioned(model.table, q_true):
+            break
+    target = model.poses(q_true, e)[0]
+    q1, info1 = solve_ik(model, e, target, q_true)
+    assert info1.converged and np.abs(wrapped_diff(q1, q_true)).max() < 1e-7
+    d = q1 - info1.q_nominal
+    j = int(np.argmax(np.abs(d)))
+    lower, upper = model.geometry.lower.copy(), model.geometry.upper.copy()
+    mid = info1.q_nominal[j] + 0.5 * d[j]
+    if d[j] > 0:
+        upper[j] = mid
+    else:
+        lower[j] = mid
+    from drake_calib.tasks.ik import _inside, rank_branches
+    X_BE = np.linalg.inv(model.X_MB) @ target @ np.linalg.inv(model.X_ER)
+    ranked = rank_branches(ur_analytic_ik(model.table, X_BE), q_true, lower, upper)
+    assert np.abs(ranked[0] - info1.q_nominal).max() < 1e-12       # still tried first
+    q2, info2 = solve_ik(model, e, target, q_true, lower, upper)
+    assert info2.converged and _inside(q2, lower, upper), info2.message
+    assert np.abs(info2.q_nominal - info1.q_nominal).max() > 0.1     # a later branch
+    assert any(np.abs(info2.q_nominal - b).max() < 1e-12 for b in ranked[1:])
+    r = pose_residual(model.poses(q2, e)[0], target)
+    assert np.linalg.norm(r[:3]) <= 1e-9 and np.linalg.norm(r[3:]) <= 1e-8
+    # no iterations allowed: no branch converges, and the first one's outcome is reported
+    q3, info3 = solve_ik(model, e, target, q_true, lower, upper, max_iter=0)
+    assert not info3.converged and np.abs(info3.q_nominal - ranked[0]).max() < 1e-12
