@@ -207,3 +207,69 @@ def test_confounding_names_a_non_geometric_term_in_a_null_direction_and_a_correl
     assert "gravity torques" in warnings[0]
     assert warnings[1].startswith("harm1 is confounded with a1") and "turn" in warnings[1]
     assert analyze(J, names, free=[True, True, False, True, True]).confounding(groups, 0.9999) == []
+
+
+def test_summary_text_of_a_hand_made_case():
+    rng = np.random.default_rng(1)
+    u, v = rng.normal(size=12), rng.normal(size=12)
+    ident = analyze(np.column_stack([v, u, u]), ["a1", "d1", "base_z"])
+    s = ident.summary()
+    lines = s.splitlines()
+    assert lines[0] == (f"rank 2 of 3 free parameters; condition number of the identifiable "
+                        f"directions {ident.condition_number:.4g}")
+    assert lines[1:4] == ["dependent combinations (act identically, only their complement is "
+                          "identifiable):", "  d1 − base_z",
+                          "identifiable sums of dependent groups: d1 + base_z"]
+    o = ident.observability
+    assert lines[4] == "observability: " + ", ".join(f"{k} {o[k]:.4g}" for k in
+                                                    ("O1", "O2", "O3", "O4", "O5"))
+    assert lines[5] == "strongly correlated pairs (|ρ| ≥ 0.9) of the identifiable subset: 0"
+    full = analyze(np.column_stack([v, u]), ["a1", "d1"]).summary().splitlines()
+    assert full[1:4] == ["dependent combinations (act identically, only their complement is "
+                         "identifiable):", "  none", "identifiable sums of dependent groups: none"]
+    d = ident.to_dict()
+    assert d["rank"] == 2 and d["free"] == 3 and d["identifiable_subset"] == ["a1", "base_z"]
+    assert d["dependent_combinations"] == ["d1 − base_z"] and d["identifiable_sums"] == ["d1 + base_z"]
+    assert d["singular_values"] == pytest.approx(list(ident.singular_values))
+    assert d["condition_number"] == ident.condition_number and d["observability"] == o
+
+
+@pytest.mark.parametrize("pairs, ellipsis", [(10, False), (11, True)])
+def test_summary_lists_ten_strong_pairs_then_an_ellipsis(pairs, ellipsis):
+    # `pairs` independent pairs (x_k, y_k ≈ x_k): exactly that many strongly correlated pairs
+    rng = np.random.default_rng(2)
+    base = np.linalg.qr(rng.normal(size=(4 * pairs, 2 * pairs)))[0]
+    J = np.column_stack([c for k in range(pairs)
+                         for c in (base[:, 2 * k], base[:, 2 * k] + 0.1 * base[:, 2 * k + 1])])
+    names = [n for k in range(pairs) for n in (f"x{k}", f"y{k}")]
+    ident = analyze(J, names)
+    assert len(ident.strong_correlations()) == pairs
+    s = ident.summary()
+    assert f"of the identifiable subset: {pairs}" in s
+    assert s.count(" ~ ") == 10 and s.endswith("\n  …") == ellipsis
+
+
+@pytest.mark.parametrize("group, remedy", [
+    ("compliance", "poses that spread the gravity torques further would separate them"),
+    ("harmonic", "poses that spread the joint over more of its turn would separate them"),
+    ("scale", "only an independently known length (a calibrated artefact) fixes it"),
+    ("hayati", "more varied poses may separate them")])
+def test_confounding_message_of_each_term_group(group, remedy):
+    rng = np.random.default_rng(6)
+    u, v = rng.normal(size=(2, 10))
+    ident = analyze(np.column_stack([v, u, u]), ["a1", "d2", "t"])
+    assert ident.confounding({"a1": "dh", "d2": "dh", "t": group}) == [
+        f"t not identifiable on these poses: d2 − t changes no prediction (only its complement "
+        f"is estimated; {remedy})"]
+
+
+@pytest.mark.parametrize("group", ["base", "dh", "joint", "marker", "target"])
+def test_geometric_terms_are_never_reported_as_confounded(group):
+    rng = np.random.default_rng(6)
+    u, v, w = rng.normal(size=(3, 10))
+    ident = analyze(np.column_stack([v, u, u, v + 0.01 * w]), ["a1", "d2", "t", "s"])
+    assert ident.confounding({"a1": "dh", "d2": "dh", "t": group, "s": group}) == []
+    assert ident.confounding({"a1": "dh", "d2": "dh", "t": group, "s": "harmonic"}) == [
+        f"s is confounded with a1 on these poses (correlation "
+        f"{ident.correlations[0, -1]:+.3f}): their estimates trade against each other; poses that "
+        "spread the joint over more of its turn would separate them"]
