@@ -6,7 +6,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench venv clean
+.PHONY: demo test bench mutate venv clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -28,6 +28,17 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) benchmarks/run.py
+
+# Mutation testing (mutmut 3.8.1, configured in pyproject.toml [tool.mutmut]): the core modules
+# against the whole suite, niced, then the score per module (tools/mutation_scores.py). Hours on
+# 2 cores; MUTANTS narrows it, e.g. make mutate MUTANTS='drake_calib.estimation.steps*'.
+# tools/mutate_module.sh runs one module against chosen test files (the quick loop).
+MUTATE_CHILDREN ?= 2
+MUTANTS ?=
+mutate: $(STAMP)
+	$(PY) -m pip install --quiet mutmut==3.8.1
+	nice -n 19 $(PY) -m mutmut run --max-children $(MUTATE_CHILDREN) $(MUTANTS)
+	$(PY) tools/mutation_scores.py
 
 clean:
 	rm -rf $(VENV) out
