@@ -278,3 +278,161 @@ def test_snopt_rosenbrock_minimum_and_its_iteration_limit():
     assert status == "converged" and z == pytest.approx([1.0, 1.0], abs=1e-5), msg
     z, its, status, msg = snopt_solve(_rosenbrock, np.array([-1.2, 1.0]), -INF2, INF2, 2)
     assert status == "max_iterations" and its == 2, msg
+
+
+# ---------------------------------------------------------------- how each loop ends, exactly
+def _strict(fun):
+    """``fun`` that must be told whether to return the Jacobian (jac=True or jac=False)."""
+    calls = []
+
+    def f(z, jac=None):
+        if jac is not True and jac is not False:
+            raise AssertionError(f"jac must be True or False, got {jac!r}")
+        calls.append(np.array(z, float).copy())
+        r, J = fun(z)
+        return r, (J if jac else None)
+    return f, calls
+
+
+_A, _B = np.array([1.0, 10.0]), np.array([1.0, 20.0])
+
+
+def _diag(z):
+    return _A * z - _B, np.diag(_A)
+
+
+def test_lm_at_the_minimum_stops_on_the_gradient_without_a_step():
+    # g = Aᵀ(A z − b) = (1e-13, 1e-11) < GTOL = 1e-10 at z* + 1e-13: no step, one evaluation
+    f, calls = _strict(_diag)
+    z, its, status, msg = lm_loop(f, _B / _A + 1e-13, -INF2, INF2, 50)
+    assert (its, status, msg) == (0, "converged", "(projected) gradient below tolerance")
+    assert len(calls) == 1 and z == pytest.approx(_B / _A + 1e-13, rel=0, abs=0)
+
+
+def test_lm_linear_problem_ends_on_the_gradient_after_two_steps():
+    # z1 = z*/(1 + 1e-6), z2 = z1 + (z* − z1)/(1 + 1e-6/3): error 1e-6·3.3e-7·z* ≈ 7e-12 → g ≈ 7e-12
+    f, calls = _strict(_diag)
+    z, its, status, msg = lm_loop(f, np.zeros(2), -INF2, INF2, 50)
+    assert (its, status, msg) == (2, "converged", "(projected) gradient below tolerance")
+    assert len(calls) == 3
+
+
+@pytest.mark.parametrize("g0", [5.0, 0.5])
+def test_lm_every_variable_held_is_converged_at_once(g0):
+    # r = z + g0 on z ≥ 0 from 0: the gradient g0 > 0 pushes against the bound: nothing is free
+    f, calls = _strict(lambda z: (z + g0, np.eye(1)))
+    z, its, status, msg = lm_loop(f, np.zeros(1), np.zeros(1), np.inf * np.ones(1), 50)
+    assert (its, status, msg) == (0, "converged", "(projected) gradient below tolerance")
+    assert len(calls) == 1 and z[0] == 0.0
+
+
+def test_lm_held_at_the_bound_with_the_rest_optimal_is_converged_at_once():
+    # r = M z − (0, 1), z0 ≥ 0: at (0, ½) the free gradient is 0 and g0 = ½ > 0 holds z0
+    M = np.array([[1.0, 1.0], [0.0, 1.0]])
+    f, calls = _strict(lambda z: (M @ z - np.array([0.0, 1.0]), M))
+    z, its, status, msg = lm_loop(f, np.array([0.0, 0.5]), np.array([0.0, -np.inf]), INF2, 50)
+    assert (its, status, msg) == (0, "converged", "(projected) gradient below tolerance")
+    assert len(calls) == 1
+
+
+def test_lm_one_tiny_step_is_evaluated_before_the_model_is_trusted():
+    # inconsistent least squares started 1e-9 from its minimum: the first step is tiny and predicts
+    # a negligible decrease, but the quadratic model is not yet trusted: it is taken (and stops)
+    rng = np.random.default_rng(0)
+    A, b = rng.normal(size=(6, 2)), rng.normal(size=6)
+    zs = np.linalg.lstsq(A, b, rcond=None)[0]
+    f, calls = _strict(lambda z: (A @ z - b, A))
+    z, its, status, msg = lm_loop(f, zs + 1e-9, -INF2, INF2, 50)
+    assert (its, status, msg) == (1, "converged", "step or cost change below tolerance")
+    assert len(calls) == 2 and z == pytest.approx(zs, abs=1e-14)
+
+
+@pytest.mark.parametrize("scale, marquardt", [(1.0, True), (100.0, True), (100.0, False)])
+def test_lm_trusted_model_skips_a_negligible_last_step(scale, marquardt):
+    # from far away (1e3): two good steps (ρ ≈ 1, trusted), then the third predicts a relative
+    # decrease below FTOL with a step below SKIP_XTOL: not evaluated. λ relative to diag(JᵀJ) is
+    # 1e-6/9 either way (×100 scales diag(JᵀJ) by 1e4 and the cost by 1e4)
+    rng = np.random.default_rng(0)
+    A, b = scale * rng.normal(size=(6, 2)), scale * rng.normal(size=6)
+    f, calls = _strict(lambda z: (A @ z - b, A))
+    z, its, status, msg = lm_loop(f, np.array([1e3, -1e3]), -INF2, INF2, 50, marquardt=marquardt)
+    assert (its, status, msg) == (2, "converged", "the next step predicts a decrease below tolerance")
+    assert len(calls) == 3
+    assert z == pytest.approx(np.linalg.lstsq(A, b, rcond=None)[0], abs=1e-7 * np.linalg.norm(z))
+
+
+@pytest.mark.parametrize("marquardt, stop", [(True, None), (False, None),
+                                             (True, lambda r: False)])
+def test_lm_wrong_jacobian_ends_at_the_numerical_floor_after_ten_rejections(marquardt, stop):
+    # r = z − 1 with J = −1 (the wrong sign): every step goes uphill and is rejected, λ_k =
+    # 1e-6·2^(k(k−1)/2) at iteration k; the step 1/(1 + λ_k) changes the cost by less than
+    # FTOL·cost = 5e-11 first at k = 11 (λ = 3.6e10): 10 iterations counted, 12 evaluations
+    f, calls = _strict(lambda z: (z - 1.0, -np.eye(1)))
+    z, its, status, msg = lm_loop(f, np.zeros(1), -np.inf * np.ones(1), np.inf * np.ones(1), 50,
+                                  marquardt=marquardt, stop=stop)
+    assert (its, status, msg) == (10, "converged", "at the numerical floor: no further decrease")
+    assert len(calls) == 12 and z[0] == 0.0
+    steps = [-c[0] for c in calls[1:]]
+    lam = [1e-6 * 2.0 ** (k * (k - 1) / 2) for k in range(1, 12)]
+    assert steps == pytest.approx([1 / (1 + x) for x in lam], rel=1e-12)
+
+
+def test_lm_stop_met_after_the_last_iteration_is_converged():
+    f, calls = _strict(lambda z: (z - 3.0, np.eye(1)))
+    z, its, status, msg = lm_loop(f, np.zeros(1), -np.inf * np.ones(1), np.inf * np.ones(1), 1,
+                                  stop=lambda r: abs(r[0]) < 1e-3)
+    assert (its, status, msg) == (1, "converged", "tolerances met") and len(calls) == 2
+    z, its, status, msg = lm_loop(f, np.zeros(1), -np.inf * np.ones(1), np.inf * np.ones(1), 1,
+                                  stop=lambda r: abs(r[0]) < 1e-9)
+    assert (its, status, msg) == (1, "max_iterations",
+                                  "iteration limit 1 reached before convergence")
+
+
+def test_forward_differences_step_by_sqrt_eps_relative_to_each_variable():
+    f, calls = _strict(_diag)
+    z0 = np.array([0.5, 4.0])
+    z, _, status, _ = lm_loop(f, z0, -INF2, INF2, 1, jacobian="forward")
+    h = np.sqrt(np.finfo(float).eps) * np.array([1.0, 4.0])          # max(1, |z_j|)
+    assert calls[1] == pytest.approx(z0 + [h[0], 0.0], rel=0, abs=0)
+    assert calls[2] == pytest.approx(z0 + [0.0, h[1]], rel=0, abs=0)
+    # the forward-difference Jacobian of a linear residual is exact to rounding: the same step
+    f2, calls2 = _strict(_diag)
+    lm_loop(f2, z0, -INF2, INF2, 1)
+    assert calls[3] == pytest.approx(calls2[1], rel=1e-7)
+
+
+def test_truncated_step_threshold_and_small_singular_values():
+    r = np.array([1.0, 1.0])
+    # exactly 1e-5·σmax is not a direction; a Jacobian with σmax < 1 still has one
+    assert _truncated_step(np.diag([1.0, 1e-5]), r, 2, 0.0) == pytest.approx([-1.0, 0.0])
+    assert _truncated_step(np.diag([0.5, 0.25]), r, 2, 0.0) == pytest.approx([-2.0, -4.0])
+    assert _truncated_step(np.array([[2.0], [0.0]]), r, 1, 0.0) == pytest.approx([-0.5])
+
+
+def test_trust_region_loop_ends_exactly():
+    one = (-np.inf * np.ones(1), np.inf * np.ones(1))
+    f, calls = _plain(lambda z: (z - 10.0, np.eye(1)))
+    z, its, status, msg = mp_trust_region_loop(f, np.zeros(1), *one, 50)
+    # steps 1, 2, 4, 3 (to within the QP solver's tolerance, ~1e-8), then one tiny last step
+    assert (its, status, msg) == (5, "converged", "step or cost change below tolerance")
+    assert len(calls) == 6
+    z, its, status, msg = mp_trust_region_loop(f, np.array([10.0]), *one, 50)
+    assert (its, status, msg) == (0, "converged", "gradient below tolerance")
+    z, its, status, msg = mp_trust_region_loop(f, np.zeros(1), *one, 3)
+    assert (its, status, msg) == (3, "max_iterations", "iteration limit 3 reached before convergence")
+    assert z == pytest.approx([7.0], abs=1e-6)
+    # a start outside the bounds is projected onto them first
+    f, calls = _plain(lambda z: (z - 0.5, np.eye(1)))
+    mp_trust_region_loop(f, np.array([-3.0]), np.zeros(1), np.ones(1), 50)
+    mp_trust_region_loop(f, np.array([3.0]), np.zeros(1), np.ones(1), 50)
+    assert 0.0 in [c[0] for c in calls] and 1.0 in [c[0] for c in calls]
+    assert calls[0][0] == 0.0
+
+
+def test_trust_region_stops_at_the_bound_when_no_step_is_left():
+    # steps 1, then 1.5 to the bound 2.5, then a null step (the box is empty): 3 iterations
+    f, calls = _plain(lambda z: (z - 10.0, np.eye(1)))
+    z, its, status, msg = mp_trust_region_loop(f, np.zeros(1), -np.inf * np.ones(1),
+                                               2.5 * np.ones(1), 50)
+    assert (its, status, msg) == (3, "converged", "step or cost change below tolerance")
+    assert len(calls) == 4 and z == pytest.approx([2.5], abs=1e-7)
