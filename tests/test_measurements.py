@@ -515,3 +515,136 @@ def test_pose_id_has_at_most_18_digits(tmp_path, pid, ok):
         assert read_measurements(path).pose_ids.tolist() == [int(pid)]
     else:
         _raises(path, "line 2", "'pose'", "pose id out of range")
+
+
+# ----------------------------------------------------------------------------------------------
+# Every error message in full (the format of the module docstring: file, line, pose, column,
+# reason), and position files: targets grouped by pose, unseen targets NaN.
+_H = "pose,j1_deg,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg"
+_R = "1,10,1,2,3,10,20,30"
+_P = "pose,target,j1_deg,x_mm,y_mm,z_mm"
+_MESSAGE_CASES = {
+ "missing unit": ["pose,j1,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg", _R],
+ "unknown joint unit": ["pose,j1_cm,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg", _R],
+ "unknown pos unit": ["pose,j1_deg,x_cm,y_mm,z_mm,rx_deg,ry_deg,rz_deg", _R],
+ "unknown eul unit": ["pose,j1_deg,x_mm,y_mm,z_mm,rx_mm,ry_deg,rz_deg", _R],
+ "unknown column": ["pose,j1_deg,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg,w", _R + ",1"],
+ "duplicate": ["pose,j1_deg,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg,x_m", _R + ",1"],
+ "mixed": ["pose,j1_deg,x_mm,y_m,z_mm,rx_deg,ry_deg,rz_deg", _R],
+ "both": ["pose,j1_deg,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg,qw", _R + ",1"],
+ "target in pose file": ["pose,target,j1_deg,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg", "1,A,10,1,2,3,10,20,30"],
+ "missing x": ["pose,j1_deg,y_mm,z_mm,rx_deg,ry_deg,rz_deg", "1,10,2,3,10,20,30"],
+ "missing rz": ["pose,j1_deg,x_mm,y_mm,z_mm,rx_deg,ry_deg", "1,10,1,2,3,10,20"],
+ "missing pose": ["j1_deg,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg", "10,1,2,3,10,20,30"],
+ "missing qx": ["pose,j1_deg,x_mm,y_mm,z_mm,qw,qy,qz", "1,10,1,2,3,1,0,0"],
+ "too few": [_H, "1,10,1,2,3,10"],
+ "too many": [_H, _R + ",5"],
+ "pose missing": [_H, ",10,1,2,3,10,20,30"],
+ "pose range": [_H, "1234567890123456789,10,1,2,3,10,20,30"],
+ "pose not int": [_H, "x1,10,1,2,3,10,20,30"],
+ "implausible": [_H, "1,10,1,2,3,10,20,60000000"],
+ "few rows": [_H],
+ "missing target name": [_P, "1,,10,1,2,3"],
+ "unknown target": [_P, "1,A,10,1,2,3", "1,C,10,1,2,3"],
+ "joints differ": [_P, "1,A,10,1,2,3", "1,B,11,1,2,3"],
+ "twice": [_P, "1,A,10,1,2,3", "1,A,10,1,2,3"],
+ "quat norm": ["pose,j1_deg,x_mm,y_mm,z_mm,qw,qx,qy,qz", "1,10,1,2,3,2,0,0,0"],
+ "duplicate pose": [_H, _R, "1,11,1,2,3,10,20,30"],
+ "same config": [_H, _R, "2,10,1,2,3,10,20,31"],
+}
+
+_MESSAGES = dict([
+    ('missing unit', "F: line 1 (header), column 'j1': missing unit suffix (expected _deg or _rad (revolute), _mm or _m (prismatic))"),
+    ('unknown joint unit', "F: line 1 (header), column 'j1_cm': unknown unit suffix 'cm' (expected _deg or _rad (revolute), _mm or _m (prismatic))"),
+    ('unknown pos unit', "F: line 1 (header), column 'x_cm': unknown unit suffix 'cm' (expected _mm or _m)"),
+    ('unknown eul unit', "F: line 1 (header), column 'rx_mm': unknown unit suffix 'mm' (expected _deg or _rad)"),
+    ('unknown column', "F: line 1 (header), column 'w': unknown column (expected pose, target, j<k>_deg|rad|mm|m, x/y/z_mm|m, rx/ry/rz_deg|rad or qw/qx/qy/qz)"),
+    ('duplicate', "F: line 1 (header), column 'x_m': duplicate column (also 'x_mm')"),
+    ('mixed', "F: line 1 (header), column 'y_m': mixed units ('x_mm' and 'y_m') in one group"),
+    ('both', "F: line 1 (header), column 'qw': both Euler (rx, ry, rz) and quaternion (qw, qx, qy, qz) columns; use one"),
+    ('target in pose file', "F: line 1 (header), column 'target': a target column belongs to a position file (pose,target,j…,x_mm,y_mm,z_mm); this one has orientation columns"),
+    ('missing x', "F: line 1 (header), column 'x_mm': missing column"),
+    ('missing rz', "F: line 1 (header), column 'rz_deg': missing column"),
+    ('missing pose', "F: line 1 (header), column 'pose': missing column"),
+    ('missing qx', "F: line 1 (header), column 'qx': missing column"),
+    ('too few', "F: line 2 (pose 1), column 'ry_deg': 6 fields but the header has 8 (missing from this column on)"),
+    ('too many', "F: line 2 (pose 1), column 'rz_deg': 9 fields but the header has 8 (extra fields after this column)"),
+    ('pose missing', "F: line 2, column 'pose': missing value (--drop-invalid drops such rows and reports them)"),
+    ('pose range', "F: line 2, column 'pose': pose id out of range: '1234567890123456789' (--drop-invalid drops such rows and reports them)"),
+    ('pose not int', "F: line 2, column 'pose': not an integer: 'x1' (--drop-invalid drops such rows and reports them)"),
+    ('implausible', "F: line 2 (pose 1), column 'rz_deg': implausible value 6e+07 (|value| must stay within 57295.8) (--drop-invalid drops such rows and reports them)"),
+    ('few rows', 'F: 0 valid configurations, at least 1 needed'),
+    ('missing target name', "F: line 2 (pose 1), column 'target': missing target name (--drop-invalid drops such rows and reports them)"),
+    ('unknown target', "F: line 3 (pose 1), column 'target': unknown target 'C' (the set-up's targets: A, B)"),
+    ('joints differ', "F: line 3 (pose 1), column 'j1_deg': the joints differ from the same pose's row on line 2; every target row of a pose must hold the configuration the pose was measured at"),
+    ('twice', "F: line 3 (pose 1), column 'target': target 'A' measured twice for this pose (also line 2)"),
+    ('quat norm', "F: line 2 (pose 1), column 'qw': quaternion (qw, qx, qy, qz) has norm 2, not 1"),
+    ('duplicate pose', "F: line 3 (pose 1), column 'pose': duplicate pose id (also line 2)"),
+    ('same config', "F: line 3 (pose 2), columns 'j1_deg'..'j1_deg': same joint configuration as line 2 (pose 1)"),
+])
+
+
+@pytest.mark.parametrize("case", sorted(_MESSAGE_CASES))
+def test_every_error_message_in_full(tmp_path, case):
+    path = _write(tmp_path, _MESSAGE_CASES[case], "F.csv")
+    with pytest.raises(InputError) as info:
+        read_measurements(path, targets=("A", "B") if case == "unknown target" else None)
+    assert str(info.value).replace(str(path), "F") == _MESSAGES[case]
+
+
+def test_position_file_groups_targets_by_pose_with_nan_where_unseen(tmp_path):
+    path = _write(tmp_path, [_P, "7,B,10,1,2,3", "7,A,10,4,5,6", "3,A,20,7,8,9",
+                             "5,B,30,1000,0,0"])
+    m = read_measurements(path)
+    assert m.kind == "position" and m.targets == ("B", "A")          # in order of appearance
+    assert m.pose_ids.tolist() == [7, 3, 5]
+    np.testing.assert_allclose(np.degrees(m.q[:, 0]), [10, 20, 30])
+    nan = np.nan
+    np.testing.assert_allclose(m.p_M * 1e3, [[[1, 2, 3], [4, 5, 6]], [[nan, nan, nan], [7, 8, 9]],
+                                             [[1000, 0, 0], [nan, nan, nan]]])
+    assert m.problem_data().keys() == {"p_meas"} and m.positions() is m.p_M
+    given = read_measurements(path, targets=("A", "B", "C"))          # the set-up's order
+    assert given.targets == ("A", "B", "C") and np.isnan(given.p_M[:, 2]).all()
+    np.testing.assert_allclose(given.p_M[0, 0] * 1e3, [4, 5, 6])
+    sub = m.subset([2, 0])
+    assert sub.pose_ids.tolist() == [5, 7] and sub.X_MR is None and sub.targets == ("B", "A")
+    np.testing.assert_allclose(sub.p_M[1], m.p_M[0])
+
+
+def test_position_file_without_target_column(tmp_path):
+    path = _write(tmp_path, ["pose,j1_deg,x_mm,y_mm,z_mm", "1,10,1,2,3", "2,20,4,5,6"])
+    m = read_measurements(path)
+    assert m.targets == ("target",) and m.p_M.shape == (2, 1, 3)
+    assert read_measurements(path, targets=("smr",)).targets == ("smr",)
+    with pytest.raises(InputError) as info:
+        read_measurements(path, targets=("A", "B"))
+    assert str(info.value) == (f"{path}: no target column, but the set-up has 2 targets (A, B); "
+                               "add a target column naming them")
+
+
+def test_pose_file_helpers_return_the_pose_data():
+    X = np.broadcast_to(np.eye(4), (2, 4, 4)).copy()
+    X[:, :3, 3] = [[1, 2, 3], [4, 5, 6]]
+    m = Measurements(np.array([4, 9]), np.zeros((2, 1)), X)
+    assert m.kind == "pose" and list(m.problem_data()) == ["X_meas"]
+    assert m.problem_data()["X_meas"] is X
+    np.testing.assert_allclose(m.positions(), [[[1, 2, 3]], [[4, 5, 6]]])
+    sub = m.subset(np.array([False, True]))
+    assert sub.pose_ids.tolist() == [9] and sub.p_M is None and sub.X_MR.shape == (1, 4, 4)
+    np.testing.assert_allclose(sub.X_MR[0], X[1])
+
+
+@pytest.mark.parametrize("p_mm, refused", [(9.99, True), (10.01, False)])
+def test_metres_in_mm_check_on_position_files_ignores_unseen_targets(tmp_path, ur10, p_mm,
+                                                                      refused):
+    rows = [f"{k + 1},{'A' if k % 2 else 'B'},{10 + k},-20,30,-40,50,-60,{1 + 0.1 * k},1,1"
+            for k in range(6)]
+    rows[3] = rows[3].rsplit(",", 3)[0] + f",{p_mm},0,0"
+    path = _write(tmp_path, ["pose,target,j1_deg,j2_deg,j3_deg,j4_deg,j5_deg,j6_deg,x_mm,y_mm,z_mm",
+                             *rows])
+    if refused:
+        _raises(path, "looks like metres", "line 5", "pose 4", "'x_mm'", geometry=ur10,
+                targets=("A", "B"))
+    else:
+        m = read_measurements(path, geometry=ur10, targets=("A", "B"))
+        assert np.isnan(m.p_M).sum() == 18                             # 6 poses × 1 unseen × 3
