@@ -96,3 +96,67 @@ def test_parameter_names_follow_the_study():
 
 def test_hayati_adds_beta_for_parallel_joints():
     assert model("ur10", Hayati()).parameters.names[36:] == ["beta2", "beta3"]
+
+
+# ----------------------------------------------------------------------------------------------
+def test_parameter_groups_and_kinds_of_the_frames_and_targets():
+    from drake_calib.model.kinematic_model import build_model
+    from drake_calib.model.spec import ModelSpec, Targets
+    m = model("ur10")
+    P = m.parameters.params
+    assert [(p.group, p.kind) for p in P[:6]] == [("base", "length")] * 3 + [("base", "angle")] * 3
+    assert [(p.group, p.kind) for p in P[30:]] == ([("marker", "length")] * 3
+                                                   + [("marker", "angle")] * 3)
+    t = build_model(ModelSpec("ur10", None, []), X_MB=X_MB,
+                    tool=Targets(("A", "B"), [[0.0, 0.0, 0.1], [0.05, 0.0, 0.1]]))
+    tail = t.parameters.params[30:]
+    assert [p.name for p in tail] == ["A.x", "A.y", "A.z", "B.x", "B.y", "B.z"]
+    assert {(p.group, p.kind) for p in tail} == {("target", "length")}
+    assert m.spec.robot == "ur10" and dh_model(load_dh(robot_file("ur5")), X_MB, X_ER).spec.robot == "ur5"
+
+
+def test_tracker_scale_scales_the_joint_jacobian_rows_of_positions_only():
+    m, plain = model("ur10", TrackerScale()), model("ur10")
+    e = m.zero()
+    s = np.array([2e-3, -1e-3, 5e-4])
+    e[m.parameters.indices(["scale_x", "scale_y", "scale_z"])] = s
+    q = np.array([0.3, -1.1, 1.2, -0.4, 0.9, 0.2])
+    X, Jq = m.pose_and_joint_jacobian(q, e)
+    X0, Jq0 = plain.pose_and_joint_jacobian(q)
+    np.testing.assert_allclose(X[:3, 3], (1 + s) * X0[:3, 3], atol=1e-15)
+    np.testing.assert_allclose(Jq[:3], (1 + s)[:, None] * Jq0[:3], atol=1e-14)
+    np.testing.assert_allclose(Jq[3:], Jq0[3:], atol=1e-14)
+
+
+def test_joint_jacobian_of_the_second_target_is_that_target_s():
+    from drake_calib.model.kinematic_model import build_model
+    from drake_calib.model.spec import ModelSpec, Targets
+    m = build_model(ModelSpec("ur10", None, []), X_MB=X_MB,
+                    tool=Targets(("A", "B"), [[0.0, 0.0, 0.1], [0.2, -0.1, 0.1]]))
+    q = np.array([0.3, -1.1, 1.2, -0.4, 0.9, 0.2])
+    for k in (0, 1):
+        X, Jq = m.pose_and_joint_jacobian(q, None, tool=k)
+        np.testing.assert_allclose(X, m.frames(q[None])[0][0, k], atol=1e-14)
+        h = 1e-7
+        fd = np.array([(m.frames((q + h * np.eye(6)[j])[None])[0][0, k, :3, 3]
+                        - m.frames((q - h * np.eye(6)[j])[None])[0][0, k, :3, 3]) / (2 * h)
+                       for j in range(6)]).T
+        np.testing.assert_allclose(Jq[:3], fd, atol=1e-7)
+        Xs = m.pose_scalar(q, m.zero(), float, tool=k).GetAsMatrix4()
+        np.testing.assert_allclose(Xs, X, atol=1e-14)
+
+
+def test_wrong_shapes_and_rotation_names_are_refused():
+    m = model("ur10")
+    with pytest.raises(ValueError, match=r"q must have 6 columns, got \(2, 5\)"):
+        m.poses(np.zeros((2, 5)))
+    with pytest.raises(ValueError, match=r"q must have 6 columns, got \(1, 7\)"):
+        m.poses(np.zeros(7))
+    with pytest.raises(ValueError, match=r"e must have 36 values, got \(35,\)"):
+        m.poses(np.zeros(6), np.zeros(35))
+    X = m.poses(np.zeros((1, 6)))
+    with pytest.raises(ValueError, match="rotation residual must be 'log' or 'euler', got 'quat'"):
+        m.residuals(np.zeros((1, 6)), X, rotation="quat")
+    assert np.abs(m.residuals(np.zeros((1, 6)), X, rotation="euler")).max() < 1e-12
+    with pytest.raises(ValueError, match="rotation residual must be 'log' or 'euler', got 'quat'"):
+        m.residuals_and_jacobian(np.zeros((1, 6)), X, rotation="quat")

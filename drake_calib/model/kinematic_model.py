@@ -246,6 +246,8 @@ class KinematicModel:
         X = self.poses(q, e)
         if rotation == "log":
             return pose_residual(X, X_meas)
+        if rotation != "euler":
+            raise ValueError(f"rotation residual must be 'log' or 'euler', got {rotation!r}")
         return self._euler_residual(X, X_meas, seq, meas_angles)[0]
 
     def residuals_and_jacobian(self, q, X_meas, e=None, rotation: str = "log",
