@@ -373,3 +373,73 @@ def test_a_target_the_nominal_arm_reaches_but_the_calibrated_one_cannot_is_refus
     assert np.abs(r.q_nominal - q).max() < 1e-9      # the nominal arm reached it
     # it stops short by about the 5 mm the upper arm lacks
     assert 1e-3 < r.position_error < 6e-3 and f"error {r.position_error * 1e3:.3g} mm" in r.reasons[0]
+
+
+def test_a_refused_result_holds_no_joints_and_nan_errors_and_default_labels():
+    far = TARGETS[:2].copy()
+    far[1, :3, 3] = [3.0, 0.0, 0.5]
+    res = compensate(CAL, far, Q[0], max_correction_deg=5.0)
+    assert [r.label for r in res] == ["1", "2"]
+    r = res[1]
+    assert r.refused and r.q is None and r.q_nominal is None and r.correction is None
+    assert all(math.isnan(v) for v in (r.position_error, r.angle_error, r.pred_position_std,
+                                       r.pred_angle_std))
+    assert not res[0].refused and res[0].label == "1" and res[0].time_s > 0
+    # no branch within the limits: the same, the reason names the limits
+    r = compensate(CAL, TARGETS[:1], Q[0], lower=Q[0] + 0.5, upper=Q[0] + 0.6,
+                   labels=["X"])[0]
+    assert r.label == "X" and r.reasons[0].startswith("joint limits: none of the")
+    assert r.q is None and r.q_nominal is None and math.isnan(r.position_error)
+    assert math.isnan(r.pred_angle_std) and math.isnan(r.angle_error)
+
+
+def test_without_a_start_the_branch_nearest_the_middle_of_the_limits_is_taken():
+    from drake_calib.tasks.ik import rank_branches
+    g = MODEL.geometry
+    for lo, hi in ((g.lower, g.upper), (np.full(6, -1.0), np.full(6, 2 * np.pi))):
+        rest = 0.5 * (np.maximum(lo, -np.pi) + np.minimum(hi, np.pi))   # 0, or (π−1)/2
+        for X in TARGETS[:4]:
+            want = rank_branches(ur_analytic_ik(TABLE, X), rest, lo, hi)
+            if not len(want):
+                continue
+            r = compensate(CAL, X[None], None, max_correction_deg=5.0, lower=lo, upper=hi)[0]
+            assert np.abs(r.q_nominal - want[0]).max() < 1e-7
+
+
+def test_tracker_scale_errors_are_the_tracker_s_not_the_robot_s():
+    from drake_calib.model.terms import TrackerScale
+    m = dh_model(TABLE, X_MB, X_ER, [TrackerScale()])
+    e = np.zeros(m.num_parameters)
+    e[:36] = CAL.e
+    e[m.parameters.indices(["scale_x", "scale_y", "scale_z"])] = [2e-3, -1e-3, 1.5e-3]
+    cal = Calibration(m, e, np.eye(m.num_parameters) * 1e-10,
+                      np.array(["identified"] * m.num_parameters))
+    # flange targets: reached by the robot (scale zeroed), as the plain calibration reaches them
+    a = compensate(cal, TARGETS[:2], Q[0], max_correction_deg=5.0)
+    b = compensate(CAL, TARGETS[:2], Q[0], max_correction_deg=5.0)
+    assert np.abs(np.array([r.q for r in a]) - np.array([r.q for r in b])).max() < 1e-9
+    # marker targets in M are measured through the tracker: its scale applies
+    X_M = m.poses(Q[:2], e)
+    c = compensate(cal, X_M, Q[0], frame="marker", q_current=list(Q[:2]), max_correction_deg=5.0)
+    assert _errors(m.poses(np.array([r.q for r in c]), e), X_M)[0] < 1e-9
+    assert np.abs(np.array([r.q for r in c]) - Q[:2]).max() < 1e-7
+
+
+@pytest.mark.parametrize("side", ["upper", "lower"])
+def test_joint_limit_after_refinement_from_both_sides(side):
+    ok = compensate(CAL, TARGETS[:1], Q[0], max_correction_deg=5.0)[0]
+    c = ok.correction
+    j = int(np.argmax(c)) if side == "upper" else int(np.argmin(c))
+    assert (c[j] > 1e-5) if side == "upper" else (c[j] < -1e-5)
+    lo, hi = MODEL.geometry.lower.copy(), MODEL.geometry.upper.copy()
+    # exactly at the refined value: accepted
+    (hi if side == "upper" else lo)[j] = ok.q[j]
+    assert not compensate(CAL, TARGETS[:1], Q[0], max_correction_deg=5.0, lower=lo, upper=hi)[0].refused
+    # between the nominal and the refined value: refused, naming the joint, value and limits
+    (hi if side == "upper" else lo)[j] = ok.q_nominal[j] + 0.5 * c[j]
+    r = compensate(CAL, TARGETS[:1], Q[0], max_correction_deg=5.0, lower=lo, upper=hi)[0]
+    name = MODEL.geometry.joints[j].name
+    assert r.reasons == (f"joint limits: j{j + 1} ({name}) at {math.degrees(ok.q[j]):.6g} deg "
+                         f"leaves its limits [{math.degrees(lo[j]):.6g} deg, "
+                         f"{math.degrees(hi[j]):.6g} deg]",)
+    assert r.q is not None and r.q_nominal is not None
