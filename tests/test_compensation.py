@@ -443,3 +443,98 @@ def test_joint_limit_after_refinement_from_both_sides(side):
                          f"leaves its limits [{math.degrees(lo[j]):.6g} deg, "
                          f"{math.degrees(hi[j]):.6g} deg]",)
     assert r.q is not None and r.q_nominal is not None
+
+
+# ----------------------------------------------------------------------------------------------
+_TARGET_FILE_ERRORS = [
+    ('unknown column', ['target,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg,w_mm'], "T: line 1, column 'w_mm': unknown column (expected target, x/y/z_mm|m, rx/ry/rz_deg|rad, j<k>_deg|rad (revolute) or j<k>_mm|m (prismatic))"),
+    ('unknown unit', ['target,x_in,y_mm,z_mm,rx_deg,ry_deg,rz_deg'], "T: line 1, column 'x_in': unknown column (expected target, x/y/z_mm|m, rx/ry/rz_deg|rad, j<k>_deg|rad (revolute) or j<k>_mm|m (prismatic))"),
+    ('rot unit mm', ['target,x_mm,y_mm,z_mm,rx_mm,ry_mm,rz_mm'], "T: line 1, column 'rx_mm': unknown column (expected target, x/y/z_mm|m, rx/ry/rz_deg|rad, j<k>_deg|rad (revolute) or j<k>_mm|m (prismatic))"),
+    ('mixed rot', ['target,x_mm,y_mm,z_mm,rx_deg,ry_rad,rz_deg'], "T: line 1, column 'ry_rad': duplicate column or mixed units in a group"),
+    ('duplicate', ['target,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg,x_mm'], "T: line 1, column 'x_mm': duplicate column or mixed units in a group"),
+    ('missing z', ['target,x_mm,y_mm,rx_deg,ry_deg,rz_deg'], "T: line 1, column 'z': missing column"),
+    ('missing target', ['x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg'], "T: line 1, column 'target': missing column"),
+    ('joints short', ['target,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg,j1_deg,j2_deg'], "T: line 1, column 'j3': missing column"),
+    ('joint gap', ['target,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg,j1_deg,j2_deg,j3_deg,j4_deg,j5_deg,j7_deg'], "T: line 1, column 'j6': missing column"),
+    ('missing name', ['target,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg', ',1,2,3,0,0,0'], "T: line 2, column 'target': missing target name"),
+    ('implausible pos', ['target,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg', 'A,1.1e8,2,3,0,0,0'], "T: line 2, column 'x_mm' (target A): implausible value 1.1e+08 (|value| must stay within 1e+08)"),
+    ('implausible rot', ['target,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg', 'A,1,2,3,0,60000,0'], "T: line 2, column 'ry_deg' (target A): implausible value 60000 (|value| must stay within 57295.8)"),
+    ('partial joints', ['target,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg,j1_deg,j2_deg,j3_deg,j4_deg,j5_deg,j6_deg', 'A,1,2,3,0,0,0,1,,3,4,5,6'], "T: line 2, column 'j2_deg' (target A): joint columns must be all filled or all empty"),
+    ('fields', ['target,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg', 'A,1,2,3,0,0'], 'T: line 2: 6 fields but the header has 7'),
+    ('seven joints', ['target,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg,'
+                      + ','.join(f'j{i}_deg' for i in range(1, 8))],
+     "T: line 1: joint columns must be exactly j1..j6"),
+]
+
+
+@pytest.mark.parametrize("case, lines, message", _TARGET_FILE_ERRORS, ids=[c[0] for c in _TARGET_FILE_ERRORS])
+def test_target_file_error_messages_in_full(tmp_path, case, lines, message):
+    f = tmp_path / "t.csv"
+    f.write_text("\n".join(lines) + "\n")
+    with pytest.raises(InputError) as info:
+        read_targets(f)
+    assert str(info.value).replace(str(f), "T") == message
+
+
+def test_target_joint_columns_in_radians_and_millimetres(tmp_path):
+    f = tmp_path / "t.csv"
+    f.write_text("target,x_m,y_m,z_m,rx_rad,ry_rad,rz_rad,j1_rad,j2_deg,j3_rad,j4_deg,j5_rad,j6_deg\n"
+                 "A,1,2,3,0.1,0.2,0.3,0.5,30,-0.5,-30,1,90\n")
+    t = read_targets(f)
+    np.testing.assert_allclose(t.q_current[0], [0.5, math.radians(30), -0.5, math.radians(-30), 1,
+                                                math.radians(90)])
+    np.testing.assert_allclose(t.X[0, :3, 3], [1, 2, 3])
+    f.write_text("target,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg,j1_mm\nA,1,2,3,0,0,0,250\n")
+    assert read_targets(f, num_joints=1).q_current[0] == pytest.approx([0.25])
+
+
+def test_compensate_file_output_columns_values_and_refusals(tmp_path, model_file):
+    cal = load_model(model_file)
+    table = cal.model.geometry.dh
+    targets = np.array([forward_kinematics(table, q) for q in Q[:3]])
+    tg, out = tmp_path / "targets.csv", tmp_path / "joints.csv"
+    # the file written in the extrinsic xyz convention, read with euler="xyz"
+    lines = ["target,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg"]
+    for k, X in enumerate(targets):
+        ang = np.degrees(matrix_to_euler(X[:3, :3], "xyz"))
+        lines.append(f"T{k}," + ",".join(f"{v:.15g}" for v in [*X[:3, 3] * 1e3, *ang]))
+    tg.write_text("\n".join(lines) + "\n")
+    res = compensate_file(model_file, tg, out, euler="xyz", q_start=Q[0], max_correction_deg=5.0)
+    assert _errors(calibrated_flange_pose(cal, np.array([r.q for r in res])), targets)[0] < 1e-9
+    assert np.abs(res[0].q_nominal - Q[0]).max() < 1e-7          # q_start picks the first branch
+    text = out.read_text().splitlines()
+    assert text[0] == f"# compensated joints for {tg} (flange targets) with model {model_file}"
+    units = [f"j{i}_deg" for i in range(1, 7)]
+    assert text[1].split(",") == (["target"] + units + ["nominal_" + u for u in units]
+                                  + ["correction_" + u for u in units]
+                                  + ["pred_pos_std_mm", "pred_rot_std_deg", "pos_error_mm",
+                                     "rot_error_deg"])
+    for r, line in zip(res, text[2:]):
+        v = line.split(",")
+        assert v[0] == r.label
+        nums = np.array([float(x) for x in v[1:]])
+        np.testing.assert_allclose(nums[:18], np.degrees(np.concatenate(
+            [r.q, r.q_nominal, r.correction])), rtol=1e-11, atol=1e-11)
+        np.testing.assert_allclose(nums[18:], [r.pred_position_std * 1e3,
+                                               math.degrees(r.pred_angle_std),
+                                               r.position_error * 1e3,
+                                               math.degrees(r.angle_error)], rtol=1e-11,
+                                   atol=1e-15)
+    # two refused rows, one with two reasons: each named, joined by "; ", reasons by ", "
+    bad = targets.copy()
+    bad[0, :3, 3] = [3.0, 0.0, 0.5]
+    lines = ["target,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg"]
+    for k, X in enumerate(bad):
+        lines.append(f"T{k}," + ",".join(f"{v:.15g}" for v in [*X[:3, 3] * 1e3,
+                                                                 *np.degrees(matrix_to_euler(
+                                                                     X[:3, :3]))]))
+    tg.write_text("\n".join(lines) + "\n")
+    with pytest.raises(InputError) as info:
+        compensate_file(model_file, tg, tmp_path / "n.csv", q_start=Q[0],
+                        max_correction_deg=1e-4, max_position_std_mm=1e-9)
+    msg = str(info.value)
+    assert msg.startswith(f"{tg}: line 2 (target T0): refused: unreachable")
+    assert f"; {tg}: line 3 (target T1): refused: correction " in msg
+    assert f"; {tg}: line 4 (target T2): refused: correction " in msg
+    assert msg.count(" mm, predicted position std ") + msg.count(" deg, predicted position std ") == 2
+    assert msg.endswith(f" — nothing written to {tmp_path / 'n.csv'}")
