@@ -273,3 +273,75 @@ def test_geometric_terms_are_never_reported_as_confounded(group):
         f"s is confounded with a1 on these poses (correlation "
         f"{ident.correlations[0, -1]:+.3f}): their estimates trade against each other; poses that "
         "spread the joint over more of its turn would separate them"]
+
+
+def test_two_separate_dependent_groups_and_a_third_coefficient():
+    rng = np.random.default_rng(8)
+    u, v, w = rng.normal(size=(3, 15))
+    # a = b (one group), c = 3·d (another): nulls a − b and c − 3·d written with d's 1/3
+    J = np.column_stack([u, u, 3 * v, v, w])
+    ident = analyze(J, ["a", "b", "c", "d", "e"])
+    assert ident.null_combinations == [{"a": 1.0, "b": -1.0}, {"c": 1.0, "d": -3.0}] or \
+        ident.null_combinations == [{"a": 1.0, "b": -1.0}, {"c": 0.333333, "d": -1.0}]
+    assert ident.group_sums[0] == {"a": 1.0, "b": 1.0}
+    assert ident.group_sums[1] == {"c": 1.0, "d": 0.333333}
+    assert np.max(np.abs(ident.null_basis), axis=0) == pytest.approx([1.0, 1.0])
+    assert ident.free.dtype == bool and ident.identifiable.dtype == bool
+    assert "identifiable sums of dependent groups: a + b, c + 0.3333·d" in ident.summary()
+
+
+def test_rref_swaps_in_the_largest_pivot_below():
+    A = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 2.0, 0.0]])
+    assert _rref(A) == pytest.approx(np.eye(3))
+    assert numerical_rank(np.array([2.0])) == 1
+
+
+def test_custom_rank_tolerance_is_used():
+    # unit columns 0.1 rad apart: σ = √(1 ± cos 0.1), ratio 0.0501
+    J = np.array([[1.0, np.cos(0.1)], [0.0, np.sin(0.1)], [0.0, 0.0]])
+    assert analyze(J, ["a", "b"]).rank == 2
+    assert analyze(J, ["a", "b"], rank_tol=0.06).rank == 1
+    assert analyze(J, ["a", "b"], rank_tol=0.04).rank == 2
+
+
+@pytest.mark.parametrize("names, kept", [
+    (["marker_z", "base_z"], [False, True]),       # base before marker
+    (["d1", "marker_x"], [False, True]),           # marker before the rest
+    (["base_x", "d1"], [True, False])])
+def test_default_priority_base_then_marker_then_the_rest(names, kept):
+    u, v = np.random.default_rng(9).normal(size=(2, 8))
+    assert list(analyze(np.column_stack([u, u, v]), names + ["x"]).identifiable[:2]) == kept
+
+
+def test_strong_pairs_sorted_by_strength_not_by_name():
+    J = np.zeros((6, 4))
+    J[0, :2] = 1.0
+    J[1, 1] = 0.3            # (a, b): |ρ| = 1/√1.09, the weaker
+    J[2, 2:] = 1.0
+    J[3, 3] = 0.1            # (c, d): |ρ| = 1/√1.01
+    ident = analyze(J, ["a", "b", "c", "d"])
+    assert [(a, b) for a, b, _ in ident.strong_correlations(0.5)] == [("c", "d"), ("a", "b")]
+    lines = ident.summary().splitlines()
+    assert lines[-3] == "strongly correlated pairs (|ρ| ≥ 0.9) of the identifiable subset: 2"
+    assert lines[-2].startswith("  c ~ d: -0.995") and lines[-1].startswith("  a ~ b: -0.958")
+    # |ρ| exactly at the threshold counts
+    rho = abs(ident.correlations[0, 1])
+    assert len(ident.strong_correlations(rho)) == 2
+
+
+def test_confounding_with_the_term_first_and_groups_not_listed():
+    rng = np.random.default_rng(10)
+    u, v, x = rng.normal(size=(3, 20))
+    # the harmonic term listed before the DH parameter it trades with; "q" not in groups: DH
+    J = np.column_stack([u + 0.05 * x, u, v])
+    ident = analyze(J, ["h1", "a1", "q"])
+    w = ident.confounding({"h1": "harmonic", "a1": "dh"})
+    assert len(w) == 1 and w[0].startswith("h1 is confounded with a1 on these poses")
+    w = ident.confounding({"h1": "hayati", "a1": "dh"})
+    assert w[0].endswith("their estimates trade against each other; more varied poses may "
+                         "separate them")
+
+
+def test_format_combination_of_a_positive_non_unit_first_term():
+    assert format_combination({"a": 0.5, "b": -1.0}) == "0.5·a − b"
+    assert format_combination({"a": 1.0000001, "b": 2.0}) == "a + 2·b"
