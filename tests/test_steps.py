@@ -436,3 +436,50 @@ def test_trust_region_stops_at_the_bound_when_no_step_is_left():
                                                2.5 * np.ones(1), 50)
     assert (its, status, msg) == (3, "converged", "step or cost change below tolerance")
     assert len(calls) == 4 and z == pytest.approx([2.5], abs=1e-7)
+
+
+def _reference_tr_points(fun, z0, count, radius=1.0):
+    """1-D trust-region Gauss–Newton by hand: the step −r/J clipped to ±radius; radius ×2 after
+    a step filling it with ρ > ¾, ×¼ after ρ < ¼ or a rejected step."""
+    z = z0
+    r, J = fun(z)
+    points = [z]
+    while len(points) < count:
+        s = float(np.clip(-r / J, -radius, radius))
+        r2, J2 = fun(z + s)
+        points.append(z + s)
+        pred = 0.5 * r * r - 0.5 * (r + J * s) ** 2
+        rho = (0.5 * r * r - 0.5 * r2 * r2) / pred if pred > 0 else -1.0
+        if rho > 0:
+            filled = abs(s) > 0.99 * radius
+            z, r, J = z + s, r2, J2
+            radius = radius * 2 if (rho > 0.75 and filled) else radius * 0.25 if rho < 0.25 else radius
+        else:
+            radius *= 0.25
+    return np.array(points)
+
+
+def test_trust_region_iterates_follow_the_radius_rules():
+    # a wall past 0.5: the first step (to 1) decreases the cost by 13 % of the prediction
+    # (ρ < ¼: accepted, radius → ¼), the next ones land inside the region with ρ > ¾
+    def wall(z):
+        w = max(z - 0.5, 0.0)
+        return z - 10.0 + 75.5 * w * w, 1.0 + 151.0 * w
+    ref = _reference_tr_points(wall, 0.0, 6)
+    calls_fun = lambda z: (np.array([wall(float(z[0]))[0]]),   # noqa: E731
+                           np.array([[wall(float(z[0]))[1]]]))
+    f, calls = _plain(calls_fun)
+    z, its, status, msg = mp_trust_region_loop(f, np.zeros(1), -np.inf * np.ones(1),
+                                               np.inf * np.ones(1), 50)
+    assert np.array(calls)[:6, 0] == pytest.approx(ref, abs=1e-6)
+    assert (its, status, msg) == (6, "converged", "step or cost change below tolerance")
+
+
+def test_lm_a_step_across_the_lower_bound_is_clipped_to_it():
+    f, calls = _strict(lambda z: (z + 5.0, np.eye(1)))
+    z, its, status, msg = lm_loop(f, np.ones(1), np.zeros(1), np.inf * np.ones(1), 50)
+    assert calls[1][0] == 0.0 and all(c[0] >= 0.0 for c in calls)
+    assert z[0] == 0.0 and status == "converged" and msg == "(projected) gradient below tolerance"
+    f, calls = _strict(lambda z: (z - 5.0, np.eye(1)))
+    z, its, status, msg = lm_loop(f, -np.ones(1), -np.inf * np.ones(1), np.zeros(1), 50)
+    assert calls[1][0] == 0.0 and all(c[0] <= 0.0 for c in calls) and z[0] == 0.0
