@@ -402,8 +402,8 @@ def test_joint_limit_from_both_sides(tmp_path, ur10, value, refused):
     q[1, 3] = value                                   # the UR10's limits are ±360°
     path = _pose_file(tmp_path, q=q)
     if refused:
-        _raises(path, "line 3", "pose 2", "'j4_deg'", "outside the limits [-360, 360]",
-                geometry=ur10)
+        _raises(path, "line 3", "pose 2", "'j4_deg'", f"j4 (", f"value {value:.6g} deg outside "
+                "the limits [-360, 360] of 'ur10'", geometry=ur10)
     else:
         assert read_measurements(path, geometry=ur10).q[1, 3] == pytest.approx(math.radians(value))
 
