@@ -228,3 +228,70 @@ def test_harmonics_on_two_joints_read_each_its_own_joint():
     q_eff[:, 1] += 1e-3 * np.sin(Q[:, 1]) + 2e-3 * np.cos(Q[:, 1])
     q_eff[:, 3] += -3e-3 * np.sin(Q[:, 3]) + 4e-3 * np.cos(Q[:, 3])
     np.testing.assert_allclose(m.poses(Q, e), model().poses(q_eff), atol=1e-14)
+
+
+# ----------------------------------------------------------------------------------------------
+def test_rotation_taking_z_to_a_direction_is_the_smallest_one():
+    from drake_calib.model.terms import _rotation_z_to
+    rng = np.random.default_rng(3)
+    dirs = [rng.normal(size=3) for _ in range(5)] + [np.array([1.0, 0, 0]), np.array([0, 0, 1.0]),
+                                                     np.array([0, 1.0, -1.0])]
+    for u in dirs:
+        u = u / np.linalg.norm(u)
+        R = _rotation_z_to(u)[:3, :3]
+        np.testing.assert_allclose(R @ [0, 0, 1.0], u, atol=1e-14)
+        np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-14)
+        assert np.linalg.det(R) == pytest.approx(1.0)
+        # the smallest rotation: by the angle between z and u (trace = 1 + 2 cos θ), about z × u
+        assert np.trace(R) == pytest.approx(1 + 2 * u[2], abs=1e-12)
+        axis = np.cross([0, 0, 1.0], u)
+        if np.linalg.norm(axis) > 1e-9:
+            np.testing.assert_allclose(R @ axis, axis, atol=1e-14)
+    np.testing.assert_allclose(_rotation_z_to(np.array([0, 0, -1.0])),
+                               np.diag([1.0, -1.0, -1.0, 1.0]))
+    assert _rotation_z_to(np.array([0, 0, 1.0])) == pytest.approx(np.eye(4))
+
+
+def test_describe_names_the_term_and_its_joints():
+    from drake_calib.model.terms import describe
+    assert describe(Compliance([2, 3])) == "Compliance on joints 2, 3"
+    assert describe(Harmonics([5])) == "Harmonics on joints 5"
+    assert describe(Hayati()) == "Hayati" and describe(TrackerScale()) == "TrackerScale"
+
+
+def test_parallel_rows_of_both_conventions():
+    from drake_calib.model.terms import parallel_rows
+    assert parallel_rows(model().geometry) == [2, 3]               # modified: rows 2, 3
+    assert parallel_rows(model(robot="ur5").geometry) == [1, 2]    # standard: rows 1, 2
+
+
+def _tilted_ur10(alpha_deg):
+    """The UR10 with DH row 2's α (nominally 0: joints 2 and 3 parallel) set to ``alpha_deg``."""
+    import dataclasses
+    from drake_calib.model.dh import load_dh
+    from drake_calib.model.geometry import chain_from_dh
+    from drake_calib.paths import robot_file
+    t = load_dh(robot_file("ur10"))
+    rows = t.as_rows().copy()
+    rows[2, 0] = np.radians(alpha_deg)
+    return chain_from_dh(dataclasses.replace(t.with_rows(rows), name="ur10-tilted"))
+
+
+@pytest.mark.parametrize("terms, alpha_deg, pairs", [
+    ([], 0.0, [(2, 3), (3, 4)]),
+    ([Hayati()], 0.0, []),
+    ([JointFrameErrors()], 0.0, []),
+    ([Hayati()], 0.9, [(2, 3)]),         # nearly parallel (< 1°), not exactly: no β on that row
+    ([], 0.9, [(2, 3), (3, 4)]),
+    ([], 1.1, [(3, 4)]),                 # beyond 1°: DH handles it
+])
+def test_untilted_parallel_pairs(terms, alpha_deg, pairs):
+    from drake_calib.model.terms import untilted_parallel_pairs
+    assert untilted_parallel_pairs(_tilted_ur10(alpha_deg), terms) == pairs
+
+
+def test_untilted_parallel_pairs_standard_convention_and_urdf():
+    from drake_calib.model.terms import untilted_parallel_pairs
+    assert untilted_parallel_pairs(model(robot="ur5").geometry, []) == [(2, 3), (3, 4)]
+    urdf = model(robot=str(models_dir() / "ur10.urdf"), chain=ChainSpec("base_link", "flange"))
+    assert untilted_parallel_pairs(urdf.geometry, []) == []          # no DH table: joint frames
