@@ -295,3 +295,81 @@ def test_untilted_parallel_pairs_standard_convention_and_urdf():
     assert untilted_parallel_pairs(model(robot="ur5").geometry, []) == [(2, 3), (3, 4)]
     urdf = model(robot=str(models_dir() / "ur10.urdf"), chain=ChainSpec("base_link", "flange"))
     assert untilted_parallel_pairs(urdf.geometry, []) == []          # no DH table: joint frames
+
+
+def _hand_joint_frames(geometry, q, e_frames, X_MB_, X_tool):
+    """X_MB · Π (X_PJ · ΔT_j · motion about/along the joint's own axis) · X_LF · X_tool, with
+    ΔT = Rx(α)·Ry(β)·Rz(γ)·T(x, y, z) and the motion from scipy's axis–angle."""
+    from scipy.spatial.transform import Rotation
+    from drake_calib.model.transforms import frame_error_transform
+    X = X_MB_.copy()
+    for j, qj, ej in zip(geometry.joints, q, e_frames):
+        M = np.eye(4)
+        if j.kind == "revolute":
+            M[:3, :3] = Rotation.from_rotvec(np.asarray(j.axis) * qj).as_matrix()
+        else:
+            M[:3, 3] = np.asarray(j.axis) * qj
+        X = X @ j.X_PJ @ frame_error_transform(ej) @ M
+    return X @ geometry.X_LF @ X_tool
+
+
+@pytest.mark.parametrize("name, chain", [("kuka_kr6r900", ("base_link", "tool0")),
+                                         ("ur10_rail", ("rail_base", "tool0"))])
+def test_joint_frame_errors_act_before_the_motion_about_each_joint_s_own_axis(name, chain):
+    # the KR6's axes are −z, y, y, −x, y, −x; the rail's first joint is prismatic
+    m = model(robot=str(models_dir() / f"{name}.urdf"), chain=ChainSpec(*chain))
+    g = m.geometry
+    assert m.terms == [JointFrameErrors()]
+    rng = np.random.default_rng(4)
+    e = rng.normal(0.0, 1e-3, m.num_parameters)
+    e[:6] = 0.0
+    e[-6:] = 0.0
+    lo, hi = g.sampling_limits()
+    for q in rng.uniform(lo, hi, (4, g.num_joints)):
+        frames = e[6:6 + 6 * g.num_joints].reshape(-1, 6)
+        np.testing.assert_allclose(m.poses(q, e)[0], _hand_joint_frames(g, q, frames, X_MB, X_ER),
+                                   atol=1e-12)
+    P = m.parameters.params
+    assert [(p.kind, p.group) for p in P[6:12]] == [("length", "joint")] * 3 + [("angle", "joint")] * 3
+    assert P[6].name == f"{g.joints[0].name}.x" and P[11].name == f"{g.joints[0].name}.gamma"
+
+
+def test_every_term_s_parameters_have_their_unit_kind_and_group():
+    m = model(Hayati(), Compliance([3]), Harmonics([2]), TrackerScale())
+    got = {p.name: (p.kind, p.group) for p in m.parameters.params}
+    assert got["alpha0"] == ("angle", "dh") and got["a2"] == ("length", "dh")
+    assert got["d1"] == ("length", "dh") and got["theta6"] == ("angle", "dh")
+    assert got["beta2"] == ("angle", "hayati") and got["c3"] == ("compliance", "compliance")
+    assert got["hs2"] == ("angle", "harmonic") and got["hc2"] == ("angle", "harmonic")
+    assert got["scale_y"] == ("scale", "scale")
+
+
+@pytest.mark.parametrize("terms, message", [
+    ([Compliance([7])], "Compliance: joint 7 is not one of 1..6 (joint1, joint2, joint3, joint4, "
+                        "joint5, joint6)"),
+    ([Harmonics([0])], "Harmonics: joint 0 is not one of 1..6"),
+    ([Compliance([2], payload_kg=1e4)], "Compliance: payload_kg must be a mass in [0, 1e4) kg, "
+                                        "got 10000.0"),
+    ([Harmonics([3, 3])], "Harmonics: joints must be distinct and at least one, got [3, 3]"),
+    ([Harmonics([])], "Harmonics: joints must be distinct and at least one, got []"),
+    ([Hayati(), Hayati()], "terms: Hayati listed twice; list each term once"),
+    ([JointFrameErrors(), DHErrors()], "terms: list one geometric term (DHErrors or "
+                                       "JointFrameErrors), not JointFrameErrors, DHErrors"),
+])
+def test_term_error_messages_in_full(terms, message):
+    with pytest.raises(InputError) as info:
+        model(*terms)
+    assert str(info.value).startswith(message), str(info.value)
+
+
+def test_first_and_last_joint_and_heavy_payload_are_accepted():
+    m = model(Compliance([1, 6], payload_kg=9999.0), Harmonics([1, 6]))
+    assert [n for n in m.parameters.names[36:]] == ["c1", "c6", "hs1", "hc1", "hs6", "hc6"]
+
+
+def test_a_joint_term_on_a_prismatic_joint_is_refused():
+    with pytest.raises(InputError) as info:
+        model(Harmonics([1]), robot=str(models_dir() / "ur10_rail.urdf"),
+              chain=ChainSpec("rail_base", "tool0"))
+    assert "Harmonics: j1 (" in str(info.value) and "is prismatic; the term applies to revolute " \
+        "joints" in str(info.value)
