@@ -277,7 +277,7 @@ def test_snopt_rosenbrock_minimum_and_its_iteration_limit():
     z, _, status, msg = snopt_solve(_rosenbrock, np.array([-1.2, 1.0]), -INF2, INF2, 500)
     assert status == "converged" and z == pytest.approx([1.0, 1.0], abs=1e-5), msg
     z, its, status, msg = snopt_solve(_rosenbrock, np.array([-1.2, 1.0]), -INF2, INF2, 2)
-    assert status == "max_iterations" and its == 2, msg
+    assert (its, status, msg) == (2, "max_iterations", "SNOPT major iteration limit")
 
 
 # ---------------------------------------------------------------- how each loop ends, exactly
@@ -483,3 +483,25 @@ def test_lm_a_step_across_the_lower_bound_is_clipped_to_it():
     f, calls = _strict(lambda z: (z - 5.0, np.eye(1)))
     z, its, status, msg = lm_loop(f, -np.ones(1), -np.inf * np.ones(1), np.zeros(1), 50)
     assert calls[1][0] == 0.0 and all(c[0] <= 0.0 for c in calls) and z[0] == 0.0
+
+
+@pytest.mark.parametrize("seed, scale, info", [(2, 1e6, 3), (0, 1e6, 41)])
+def test_snopt_at_the_numerical_floor_is_converged_when_no_gauss_newton_step_is_left(seed, scale,
+                                                                                    info):
+    # inconsistent least squares with residuals ~1e6: SNOPT stops with info 3 ("requested
+    # accuracy could not be achieved") or 41 ("current point cannot be improved") at the
+    # minimum; the remaining Gauss–Newton step is below 1e-6, so it counts as converged
+    rng = np.random.default_rng(seed)
+    A, b = rng.normal(size=(6, 2)), scale * rng.normal(size=6)
+    z, its, status, msg = snopt_solve(lambda z, jac=True: (A @ z - b, A), np.zeros(2), -INF2, INF2,
+                                      200)
+    assert (its, status) == (info, "converged") and msg.startswith(f"SNOPT info {info}, gradient ")
+    assert "remaining Gauss-Newton step" in msg
+    assert z == pytest.approx(np.linalg.lstsq(A, b, rcond=None)[0], rel=1e-9)
+
+
+def test_snopt_with_crossed_bounds_fails_and_says_so():
+    f = lambda z, jac=True: (z - 1.0, np.eye(2))   # noqa: E731
+    z, its, status, msg = snopt_solve(f, np.zeros(2), np.ones(2), np.zeros(2), 100)
+    assert (its, status) == (0, "solver_failed")
+    assert msg.startswith("SNOPT info 91 (SolutionResult.kInvalidInput), gradient ")
