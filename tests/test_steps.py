@@ -505,3 +505,19 @@ def test_snopt_with_crossed_bounds_fails_and_says_so():
     z, its, status, msg = snopt_solve(f, np.zeros(2), np.ones(2), np.zeros(2), 100)
     assert (its, status) == (0, "solver_failed")
     assert msg.startswith("SNOPT info 91 (SolutionResult.kInvalidInput), gradient ")
+
+
+@pytest.mark.parametrize("k, radius", [(15.5, 4.0), (12.0, 4.0), (40.0, 2.0)])
+def test_trust_region_radius_after_poor_and_fair_steps(k, radius):
+    # a wall past 3 (past 1 for the third): the first step fills the region; its ρ is poor
+    # (k = 15.5: radius → ¼ of it, the next step clipped to it) or fair (radius kept)
+    def wall(z):
+        w = max(z - (3.0 if radius > 2 else 1.0), 0.0)
+        return np.array([z - 10.0 + k * w * w]), np.array([[1.0 + 2 * k * w]])
+    ref = _reference_tr_points(lambda z: tuple(float(v.ravel()[0]) for v in wall(np.array([z]))),
+                               0.0, 8, radius)
+    f, calls = _plain(lambda z: wall(float(z[0])))
+    mp_trust_region_loop(f, np.zeros(1), -np.inf * np.ones(1), np.inf * np.ones(1), 7,
+                         radius=radius)
+    n = min(len(calls), 8)
+    assert np.array(calls)[:n, 0] == pytest.approx(ref[:n], abs=1e-6)
