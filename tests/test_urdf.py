@@ -103,3 +103,54 @@ def test_write_urdf_is_atomic_and_matches(tmp_path):
     path = write_urdf(table, tmp_path / "ur5.urdf")
     assert path.read_text() == dh_to_urdf(table)
     assert [p.name for p in tmp_path.iterdir()] == ["ur5.urdf"]
+
+
+@pytest.mark.parametrize("name, chain", [("kuka_kr6r900", ("base_link", "tool0")),
+                                         ("ur10_rail", ("rail_base", "tool0"))])
+def test_calibrated_description_urdf_reproduces_the_calibrated_kinematics_in_drake(name, chain):
+    """The user's URDF with corrected origins, loaded by Drake's parser (independent of the
+    model's op chain): X_MB · X_base,calibrated_marker(q) = X_MR(q; e) for random errors."""
+    from pydrake.multibody.parsing import Parser
+    from pydrake.multibody.plant import MultibodyPlant
+    from drake_calib.model.kinematic_model import build_model
+    from drake_calib.model.poses import pose_from_xyz_euler
+    from drake_calib.model.spec import ChainSpec, Marker, ModelSpec
+    from drake_calib.model.urdf import calibrated_description_urdf
+    X_MB = pose_from_xyz_euler([1.8, 0.4, -0.3], [0.1, -0.05, 2.4])
+    X_ER = pose_from_xyz_euler([0.0, 0.05, 0.1], [-np.pi / 2, 0.0, 0.0])
+    m = build_model(ModelSpec(str(models_dir() / f"{name}.urdf"), ChainSpec(*chain)), X_MB=X_MB,
+                    tool=Marker(X_ER))
+    rng = np.random.default_rng(6)
+    e = rng.normal(0.0, 2e-3, m.num_parameters)
+    text = calibrated_description_urdf(m, e)
+    assert 'name="calibrated_marker"' in text
+    plant = MultibodyPlant(0.0)
+    Parser(plant).AddModelsFromString(text, "urdf")
+    plant.Finalize()
+    ctx = plant.CreateDefaultContext()
+    lo, hi = m.geometry.sampling_limits()
+    for q in rng.uniform(lo, hi, (4, m.num_joints)):
+        plant.SetPositions(ctx, q)
+        X = plant.CalcRelativeTransform(ctx, plant.GetFrameByName(chain[0]),
+                                        plant.GetFrameByName("calibrated_marker")).GetAsMatrix4()
+        np.testing.assert_allclose(X_MB @ X, m.poses(q, e)[0], atol=1e-9)
+    # a DH robot has no user URDF to correct
+    from drake_calib.model.kinematic_model import dh_model
+    dh = dh_model(load_dh(robot_file("ur10")), X_MB, X_ER)
+    with pytest.raises(ValueError, match="a calibrated URDF is written for URDF robots"):
+        calibrated_description_urdf(dh, dh.zero())
+
+
+def test_lowest_point_of_the_chain_by_hand():
+    from drake_calib.model.geometry import chain_from_dh
+    g = chain_from_dh(load_dh(robot_file("ur10")))
+    q = np.array([[0.0, -np.pi / 2, 0.0, -np.pi / 2, 0.0, 0.0], [0.3, -1.0, 1.2, 0.2, 0.5, 0.1]])
+    X = g.link_frames(q)
+    np.testing.assert_allclose(g.lowest_point(q), X[:, :, 2, 3].min(axis=1))
+    # a point 0.5 m along the flange z, and the base raised by 1 m
+    p = (X[:, -1] @ [0.0, 0.0, 0.5, 1.0])[:, 2]
+    np.testing.assert_allclose(g.lowest_point(q, points_F=[[0.0, 0.0, 0.5]]),
+                               np.minimum(X[:, :, 2, 3].min(axis=1), p))
+    up = np.eye(4)
+    up[2, 3] = 1.0
+    np.testing.assert_allclose(g.lowest_point(q, X_WB=up), X[:, :, 2, 3].min(axis=1) + 1.0)
