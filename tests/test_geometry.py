@@ -116,3 +116,28 @@ def test_bad_xml_and_unsupported_joints(tmp_path):
     ball.write_text(ARM.format(root="").replace('type="revolute"', 'type="planar"'))
     with pytest.raises(InputError, match="planar"):
         chain_from_description(ball, "base_link", "tool0")
+
+
+def test_description_text_keeps_found_meshes_with_absolute_paths(tmp_path):
+    """keep_found: a visual whose mesh exists stays, its path made absolute (filename attribute
+    for URDF, <uri> for SDF); one whose mesh is missing is dropped; without keep_found all go."""
+    from drake_calib.model.geometry import description_text
+    import xml.etree.ElementTree as ET
+    (tmp_path / "meshes").mkdir()
+    (tmp_path / "meshes" / "a.stl").write_text("solid a\nendsolid a\n")
+    urdf = tmp_path / "r.urdf"
+    urdf.write_text('<robot name="r"><link name="l"><visual><geometry><mesh filename="meshes/a.stl"/>'
+                    '</geometry></visual><collision><geometry><mesh filename="meshes/none.stl"/>'
+                    '</geometry></collision></link></robot>')
+    kept = ET.fromstring(description_text(urdf, keep_found=True))
+    meshes = [m.get("filename") for m in kept.iter("mesh")]
+    assert meshes == [str(tmp_path / "meshes" / "a.stl")]
+    assert [c.tag for c in kept.find("link")] == ["visual"]
+    assert list(ET.fromstring(description_text(urdf)).iter("mesh")) == []
+    assert missing_meshes(urdf) == ["meshes/none.stl"]
+    sdf = tmp_path / "r.sdf"
+    sdf.write_text('<sdf version="1.7"><model name="r"><link name="l"><visual name="v"><geometry>'
+                   '<mesh><uri>meshes/a.stl</uri></mesh></geometry></visual></link></model></sdf>')
+    kept = ET.fromstring(description_text(sdf, keep_found=True))
+    assert [u.text for u in kept.iter("uri")] == [str(tmp_path / "meshes" / "a.stl")]
+    assert missing_meshes(sdf) == []
