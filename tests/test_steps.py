@@ -521,3 +521,17 @@ def test_trust_region_radius_after_poor_and_fair_steps(k, radius):
                          radius=radius)
     n = min(len(calls), 8)
     assert np.array(calls)[:n, 0] == pytest.approx(ref[:n], abs=1e-6)
+
+
+def test_forward_differences_never_ask_for_a_jacobian():
+    # jacobian="forward" is for residuals without one: fun is only ever called with jac=False
+    asked = []
+
+    def fun(z, jac=None):
+        asked.append(jac)
+        if jac is not False:
+            raise AssertionError("asked for a Jacobian")
+        return _A * z - _B, None
+    z, _, status, _ = lm_loop(fun, np.zeros(2), -INF2, INF2, 50, jacobian="forward")
+    assert status == "converged" and z == pytest.approx(_B / _A, rel=1e-6)
+    assert set(asked) == {False} and len(asked) > 3
