@@ -141,3 +141,57 @@ def test_description_text_keeps_found_meshes_with_absolute_paths(tmp_path):
     kept = ET.fromstring(description_text(sdf, keep_found=True))
     assert [u.text for u in kept.iter("uri")] == [str(tmp_path / "meshes" / "a.stl")]
     assert missing_meshes(sdf) == []
+
+
+def test_read_dh_names_the_file_in_every_error(tmp_path):
+    from drake_calib.model.geometry import read_dh
+    t = read_dh(robot_file("ur10"))
+    ref = load_dh(robot_file("ur10"))
+    assert t.name == "ur10" and np.allclose(t.as_rows(), ref.as_rows())
+    with pytest.raises(InputError, match="cannot read robot DH file"):
+        read_dh(tmp_path / "none.yaml")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: x\nname: y\n")
+    with pytest.raises(InputError) as info:
+        read_dh(bad)
+    assert str(bad) in str(info.value) and "name" in str(info.value)
+    bad.write_text("name: x\nconvention: modified\njoints: []\n")
+    with pytest.raises(InputError) as info:
+        read_dh(bad)
+    assert str(info.value).startswith(str(bad))
+
+
+def test_dh_chain_fields():
+    t = load_dh(robot_file("ur10"))
+    g = chain_from_dh(t)
+    assert (g.name, g.base, g.flange, g.description, g.first_fixed) == (
+        "ur10", "base_link", "flange", "dh", "joint1")
+    assert g.source == "ur10 (in memory)" and chain_from_dh(t, source="here").source == "here"
+    assert g.joint_names == [f"joint{i}" for i in range(1, 7)] and g.dh is t
+    np.testing.assert_allclose(g.lower, np.radians(-360.0))
+    np.testing.assert_allclose(g.upper, np.radians(360.0))
+    assert all(np.allclose(j.axis, [0, 0, 1]) and j.kind == "revolute" for j in g.joints)
+
+
+def test_urdf_chain_fields_and_limits_from_the_file():
+    """Names, links, source, first joint and every joint's limits as the URDF states them
+    (read here with ElementTree, independent of Drake's parser)."""
+    import xml.etree.ElementTree as ET
+    path = models_dir() / "kuka_kr6r900.urdf"
+    g = chain_from_description(path, "base_link", "tool0")
+    assert (g.base, g.flange, g.description, g.source) == ("base_link", "tool0", "urdf", str(path))
+    root = ET.parse(path).getroot()
+    joints = {j.get("name"): j for j in root.findall("joint")}   # not the transmissions' own
+    assert g.first_fixed in joints and g.name == root.get("name")
+    for j in g.joints:
+        lim = joints[j.name].find("limit")
+        assert j.lower == pytest.approx(float(lim.get("lower")))
+        assert j.upper == pytest.approx(float(lim.get("upper")))
+        assert j.velocity == pytest.approx(float(lim.get("velocity")))
+        assert j.effort == pytest.approx(float(lim.get("effort")))
+        axis = np.array([float(v) for v in joints[j.name].find("axis").get("xyz").split()])
+        np.testing.assert_allclose(j.axis, axis / np.linalg.norm(axis), atol=1e-15)
+    low = g.lowest_point(np.zeros((1, g.num_joints)), points_F=[[0.0, 0.0, 0.1], [0.0, 0.0, -0.3]])
+    X = g.link_frames(np.zeros((1, g.num_joints)))
+    pts = [(X[0, -1] @ [0, 0, z, 1.0])[2] for z in (0.1, -0.3)]
+    assert low[0] == pytest.approx(min(X[0, :, 2, 3].min(), *pts))
