@@ -36,6 +36,8 @@ def parse_args(argv=None):
     ap.add_argument("--no-profile", action="store_true",
                     help="skip the cProfile breakdown of the default path at the smallest N")
     ap.add_argument("--no-systems", action="store_true", help="skip campaign / insertion")
+    ap.add_argument("--no-commands", action="store_true",
+                    help="skip the whole-command timings (bench_commands.py, a few minutes)")
     ap.add_argument("--no-blas1", action="store_true",
                     help="skip the diagnostic 'lm [BLAS 1 thread]' row (OpenBLAS switched to one "
                          "thread at run time through ctypes, interleaved with the other methods)")
@@ -73,6 +75,7 @@ def main(argv=None) -> int:
     log = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731 (progress on stderr)
     payload = {"args": {k: v for k, v in vars(args).items()}, "environment": bc.environment()}
     rows: list[bc.Row] = []
+    targets: list[bc.Target] = []   # the Targets table: every bench module may add rows
 
     log(f"identification on the study's simulation set-up, N = {args.sizes_list} …")
     case = bi.StudyCase(seed=args.seed)
@@ -80,6 +83,7 @@ def main(argv=None) -> int:
         case, args.sizes_list, repeats=args.repeats, skip_study=args.skip_study,
         study_max_n=args.study_max_n, budget_s=args.budget, blas1=not args.no_blas1, log=log)
     rows += id_rows
+    targets += bi.targets(payload["identification"])
 
     if not args.no_profile:
         log("profiling the default path …")
@@ -120,6 +124,14 @@ def main(argv=None) -> int:
             rows.append(bc.Row(f"{name} real-time factor", "", "not available", "—", "—", "",
                                res.get("reason", ""), res))
 
+    if not args.no_commands:                # whole commands as subprocesses (bench_commands.py)
+        import bench_commands
+        log("whole commands (subprocesses, interleaved with import numpy) …")
+        payload["commands"] = bench_commands.measure(quick=args.repeats < 3, log=log)
+        payload["command_targets"] = bench_commands.target_rows(payload["commands"])
+        targets += [bc.Target(*row) for row in payload["command_targets"]]
+        rows += bench_commands.rows(payload["commands"])
+
     payload["blas"] = bc.blas_info()        # at the end: every OpenBLAS is loaded by now
     rss = bc.peak_rss_mib()
     rows.append(bc.Row("peak memory (ru_maxrss, this process)", "", f"{rss:.0f} MiB", "—", "—", "",
@@ -129,11 +141,16 @@ def main(argv=None) -> int:
     payload["environment"]["loadavg_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
     payload["total_wall_s"] = total
     payload["table"] = [dict(zip(bc.HEADER, r.cells()), data=r.data) for r in rows]
+    payload["targets"] = [dict(zip(bc.TARGET_HEADER, t.cells())) for t in targets]
 
     bc.write_json_atomic(args.json, payload)
     print(bc.markdown_table(rows))
     print()
     _print_footer(payload, args)
+    print("\nTargets (issue 17; load average "
+          f"{_load(payload['environment'].get('loadavg_start'))} at start, "
+          f"{_load(payload['environment'].get('loadavg_end'))} at end):\n")
+    print(bc.targets_table(targets))
     print(f"\nwrote {args.json} ({total:.0f} s wall)")
     return 0
 

@@ -49,7 +49,29 @@ MAX_TRANSLATION_M = 1e3      # X_MB, X_ER translations
 
 
 def package_version(name: str) -> str:
-    """The installed version of a distribution (pydrake has no ``__version__``)."""
+    """The installed version of a distribution (pydrake has no ``__version__``): from the
+    ``<name>-*.dist-info/METADATA`` beside the package when there is one (no importlib.metadata
+    import and sys.path scan on every ``calibrate``), else importlib.metadata."""
+    import glob
+    import importlib.util
+    package = {"drake": "pydrake"}.get(name, name)
+    try:
+        spec = importlib.util.find_spec(package)
+        where = os.path.dirname(os.path.dirname(spec.origin)) if spec and spec.origin else None
+    except (ImportError, ValueError):
+        where = None
+    if where:
+        found = glob.glob(os.path.join(where, f"{glob.escape(name)}-*.dist-info", "METADATA"))
+        if len(found) == 1:
+            try:
+                with open(found[0], encoding="utf-8") as f:
+                    for line in f:
+                        if line.startswith("Version:"):
+                            return line.split(":", 1)[1].strip()
+                        if not line.strip():
+                            break
+            except OSError:
+                pass
     from importlib import metadata
     try:
         return metadata.version(name)
@@ -59,12 +81,10 @@ def package_version(name: str) -> str:
 
 def _versions() -> dict:
     import numpy
-    import scipy
 
     import drake_calib
-    drake_version = package_version("drake")
-    return {"drake_calib": drake_calib.__version__, "drake": drake_version,
-            "numpy": numpy.__version__, "scipy": scipy.__version__,
+    return {"drake_calib": drake_calib.__version__, "drake": package_version("drake"),
+            "numpy": numpy.__version__, "scipy": package_version("scipy"),   # no scipy import
             "python": platform.python_version()}
 
 

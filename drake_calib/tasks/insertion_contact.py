@@ -96,11 +96,12 @@ class GravityCompensation(LeafSystem):
     def __init__(self, plant, context):
         super().__init__()
         self._plant, self._context = plant, context
-        self.DeclareVectorInputPort("state", plant.num_multibody_states())
+        self._nq = plant.num_positions()
+        self._state = self.DeclareVectorInputPort("state", plant.num_multibody_states())
         self.DeclareVectorOutputPort("actuation", plant.num_actuators(), self._calc)
 
     def _calc(self, context, output):
-        q = self.get_input_port().Eval(context)[: self._plant.num_positions()]
+        q = self._state.Eval(context)[: self._nq]
         self._plant.SetPositions(self._context, q)
         output.SetFromVector(-self._plant.CalcGravityGeneralizedForces(self._context))
 
@@ -180,24 +181,46 @@ def add_contact_plant(builder, model: KinematicModel, e_true, X_WP, holes=None) 
 
 
 def contact_monitor(plant, pin, X_WH, log: list):
-    """A ``Simulator`` monitor appending, each step, (time, tip depth below the entrance of
-    ``X_WH`` (m), axial force on the pin (N, + = pushing it out), lateral force (N), number of
-    contacts not involving the pin) to ``log``."""
-    n_W, o_W, pin_index = X_WH[:3, 2], X_WH[:3, 3], pin.index()
+    """A ``Simulator`` monitor appending, each step, the raw values (time, pin origin in W
+    (3, m), net contact force on the pin (3, N), number of contacts not involving the pin) to
+    ``log``; :func:`monitor_log` turns them into the per-step table. The monitor runs every
+    step (~3300 per insertion) and was half of an insertion's wall time: it does only the
+    Drake calls in Python (plain floats, no numpy per contact) and leaves the arithmetic to one
+    vectorised pass afterwards (the same operations in the same order: the same numbers)."""
+    pin_index = pin.index()
+    port = plant.get_contact_results_output_port()
 
     def monitor(root):
         c = plant.GetMyContextFromRoot(root)
-        results, F, others = plant.get_contact_results_output_port().Eval(c), np.zeros(3), 0
+        results = port.Eval(c)
+        fx = fy = fz = 0.0
+        others = 0
         for k in range(results.num_point_pair_contacts()):
             info = results.point_pair_contact_info(k)
             sign = (info.bodyB_index() == pin_index) - (info.bodyA_index() == pin_index)
-            F, others = F + sign * info.contact_force(), others + (sign == 0)
-        p = plant.EvalBodyPoseInWorld(c, pin).translation()
-        f_axis = float(F @ n_W)
-        log.append((root.get_time(), -(p - o_W) @ n_W, f_axis,
-                    float(np.linalg.norm(F - f_axis * n_W)), others))
+            if sign:
+                f = info.contact_force().tolist()
+                fx, fy, fz = fx + sign * f[0], fy + sign * f[1], fz + sign * f[2]
+            else:
+                others += 1
+        px, py, pz = plant.EvalBodyPoseInWorld(c, pin).translation().tolist()
+        log.append((root.get_time(), px, py, pz, fx, fy, fz, others))
         return EventStatus.Succeeded()
     return monitor
+
+
+def monitor_log(log: list, X_WH) -> np.ndarray:
+    """(steps, 5) from a :func:`contact_monitor` log: time, tip depth below the entrance of
+    ``X_WH`` (m), axial force on the pin (N, + = pushing it out), lateral force (N), number of
+    contacts not involving the pin."""
+    n_W, o_W = X_WH[:3, 2], X_WH[:3, 3]
+    raw = np.array(log, float).reshape(-1, 8)
+    P, F = raw[:, 1:4], raw[:, 4:7]
+    # row by row as `(p − o) @ n` and `norm(v)` compute them (3-term sums, left to right)
+    depth = -((P - o_W) * n_W).sum(axis=1)
+    f_axis = (F * n_W).sum(axis=1)
+    V = F - f_axis[:, None] * n_W
+    return np.column_stack([raw[:, 0], depth, f_axis, np.sqrt((V * V).sum(axis=1)), raw[:, 7]])
 
 
 def verdict(L: np.ndarray, free: float, t_end: float, cfg) -> dict:
@@ -253,7 +276,7 @@ class InsertionSim:
         wall = time.perf_counter()
         simulator.AdvanceTo(float(t[-1]))
         wall = time.perf_counter() - wall
-        L = np.array(log)
+        L = monitor_log(log, X_WH)
         free = -((self.model.poses(q[-1], self.e_true)[0] @ self.X_RT)[:3, 3] - X_WH[:3, 3]) \
             @ X_WH[:3, 2]
         return {**verdict(L, free, float(t[-1]), cfg), "sim_time_s": float(t[-1]),
@@ -278,21 +301,26 @@ def _record(model, e_true, e_models, X_WP, frames, plans, hole, sc) -> list[tupl
     return pages
 
 
-def run_contact(model, e_true, e_models: dict, X_WP, frames, plans, holes, sc, say) -> dict:
+def run_contact(model, e_true, e_models: dict, X_WP, frames, plans, holes, sc, say,
+                jobs: int = 1) -> dict:
     """Simulate ``sc.contact_holes`` with every model of ``plans`` ({label: (targets, joints)});
-    updates the per-hole entries of ``holes`` in place and returns the timing summary."""
+    updates the per-hole entries of ``holes`` in place and returns the timing summary. ``jobs``
+    > 1 simulates the holes in that many forked worker processes, each with the diagram built
+    here (every insertion starts from a fresh Context: the same results)."""
+    from drake_calib.parallel import run_tasks
     wanted = {h for h in sc.contact_holes if ins.parse_hole(h)}   # checked by validate_scenario
     names = [h for h in ins.hole_names() if h in wanted]
     build = time.perf_counter()
     sim = InsertionSim(model, e_true, X_WP, sc.contact_config, holes=names)
     build = time.perf_counter() - build
-    sim_time = wall = 0.0
-    for entry in (e for e in holes if e["hole"] in names):
-        h = entry["hole"]
-        for label, (targets, joints) in plans.items():
-            t, q = approach_joints(model, e_models[label], targets[h], sim.X_RT, joints[h], sim.cfg)
-            r = sim.insert(t, q, frames[h])
-            sim_time, wall = sim_time + r["sim_time_s"], wall + r["wall_time_s"]
+    entries = [e for e in holes if e["hole"] in names]
+    totals = [0.0, 0.0]
+
+    def report(i, results):
+        entry, h = entries[i], entries[i]["hole"]
+        for label, r in results:
+            totals[0] += r["sim_time_s"]
+            totals[1] += r["wall_time_s"]
             entry[label].update({k: r[k] for k in ("peak_force_N", "peak_lateral_N",
                                                    "final_depth_mm", "free_depth_mm")})
             entry[label]["inserted_contact"] = r["inserted"]
@@ -300,6 +328,10 @@ def run_contact(model, e_true, e_models: dict, X_WP, frames, plans, holes, sc, s
                 say(f"warning: {h} {label}: {r['other_contacts']} contacts not involving the pin")
             say(f"{h} {label}: {'inserted' if r['inserted'] else 'FAILED'}, peak "
                 f"{r['peak_force_N']:.1f} N, depth {r['final_depth_mm']:.2f} mm")
+
+    run_tasks(_insert_hole, [e["hole"] for e in entries], jobs, on_result=report,
+              shared=(sim, model, e_models, frames, plans))
+    sim_time, wall = totals
     out = {"contact_holes": names, "real_time_factor": sim_time / wall if wall else None,
            "contact_sim_time_s": sim_time, "contact_wall_time_s": wall,
            "contact_build_time_s": build}
@@ -307,4 +339,19 @@ def run_contact(model, e_true, e_models: dict, X_WP, frames, plans, holes, sc, s
         worst = max(names, key=lambda h: next(e["nominal"]["misalignment_mm"] for e in holes
                                               if e["hole"] == h))
         out["meshcat_pages"] = _record(model, e_true, e_models, X_WP, frames, plans, worst, sc)
+    return out
+
+
+def _insert_hole(hole: str) -> list:
+    """Both models' insertions of ``hole`` (a task of :func:`run_contact`): [(label, result
+    without its log)]."""
+    from drake_calib.parallel import shared
+    sim, model, e_models, frames, plans = shared()
+    out = []
+    for label, (targets, joints) in plans.items():
+        t, q = approach_joints(model, e_models[label], targets[hole], sim.X_RT, joints[hole],
+                               sim.cfg)
+        r = sim.insert(t, q, frames[hole])
+        r.pop("log")
+        out.append((label, r))
     return out
