@@ -345,3 +345,49 @@ def test_confounding_with_the_term_first_and_groups_not_listed():
 def test_format_combination_of_a_positive_non_unit_first_term():
     assert format_combination({"a": 0.5, "b": -1.0}) == "0.5·a − b"
     assert format_combination({"a": 1.0000001, "b": 2.0}) == "a + 2·b"
+
+
+# ---------------------------------------------------------------- the numpy/LAPACK helpers
+@pytest.mark.parametrize("shape, rank", [((12, 5), 5), ((12, 6), 4), ((4, 7), 4), ((6, 6), 2)])
+def test_qr_pivots_equal_scipy_column_pivoted_qr(shape, rank):
+    import scipy.linalg
+    from drake_calib.estimation.identifiability import qr_pivots
+    rng = np.random.default_rng(sum(shape) + rank)
+    A = rng.normal(size=(shape[0], rank)) @ rng.normal(size=(rank, shape[1]))
+    A *= np.logspace(0, 2, shape[1])                   # distinct column norms
+    piv = qr_pivots(A)
+    assert piv.tolist() == scipy.linalg.qr(A, mode="economic", pivoting=True)[2].tolist()
+    assert sorted(piv.tolist()) == list(range(shape[1]))
+    # the pivoted R has a non-increasing diagonal in magnitude (what pivoting means)
+    d = np.abs(np.diag(np.linalg.qr(A[:, piv], mode="r")))
+    assert np.all(d[:-1] >= d[1:] - 1e-9 * d[0])
+    assert qr_pivots(np.zeros((0, 3))).tolist() == [0, 1, 2]
+
+
+def test_qr_pivots_fall_back_to_scipy_without_the_shipped_lapack(monkeypatch):
+    import scipy.linalg
+    from drake_calib.estimation import identifiability as ident
+    A = np.random.default_rng(1).normal(size=(9, 4)) * [1.0, 100.0, 10.0, 1000.0]
+    want = scipy.linalg.qr(A, mode="economic", pivoting=True)[2].tolist()
+    monkeypatch.setattr(ident, "_LAPACK", [None])
+    assert ident.qr_pivots(A).tolist() == want
+
+
+def test_scipy_lapack_is_loaded_once():
+    from drake_calib.estimation.identifiability import _scipy_lapack
+    f = _scipy_lapack()
+    assert f is _scipy_lapack()
+    assert f is None or callable(f)
+
+
+@pytest.mark.parametrize("shape, rank", [((3, 5), 3), ((6, 4), 2), ((4, 4), 4), ((2, 6), 1)])
+def test_null_space_equals_scipy_s(shape, rank):
+    import scipy.linalg
+    from drake_calib.estimation.identifiability import null_space
+    rng = np.random.default_rng(shape[0] * 10 + shape[1])
+    A = rng.normal(size=(shape[0], rank)) @ rng.normal(size=(rank, shape[1]))
+    N, S = null_space(A), scipy.linalg.null_space(A)
+    assert N.shape == S.shape == (shape[1], shape[1] - rank)
+    np.testing.assert_allclose(N @ N.T, S @ S.T, atol=1e-12)       # the same subspace
+    np.testing.assert_allclose(N.T @ N, np.eye(shape[1] - rank), atol=1e-12)
+    np.testing.assert_allclose(A @ N, 0.0, atol=1e-12)

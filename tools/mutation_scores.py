@@ -2,8 +2,8 @@
 
 Reads ``mutants/<module>.py.meta`` (written by ``mutmut run``) for every module of
 ``[tool.mutmut] only_mutate`` in pyproject.toml. Score = killed ÷ all mutants, where killed counts
-mutants a test failed on or timed out on, and "no tests" (no test reaches the mutated function)
-counts as a survivor. A module with mutants not yet checked is marked "partial" (or "not run").
+mutants a test failed on, timed out on or crashed (segfault: the test run fails), and "no tests"
+(no test reaches the mutated function) counts as a survivor. A module with mutants not yet checked is marked "partial" (or "not run").
 
     python tools/mutation_scores.py [--root DIR] [--target 0.8]
 """
@@ -14,7 +14,8 @@ import json
 import sys
 from pathlib import Path
 
-KILLED = {1, 3, 36, 24, -24, 152, 255, 37}   # failed, pytest error, timeouts, type check
+KILLED = {1, 3, 36, 24, -24, 152, 255, 37, -11, -9}   # failed, pytest error, timeouts,
+#                                                          type check, crashed
 SURVIVED = {0}
 NO_TESTS = {5, 33}
 
