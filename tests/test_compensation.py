@@ -244,3 +244,297 @@ def test_missing_files_and_bad_frame(tmp_path):
         compensate(CAL, TARGETS[:1], frame="tool")
     with pytest.raises(InputError, match="q_start"):
         compensate(CAL, TARGETS[:1], np.zeros(5))
+
+
+# ----------------------------------------------------------------------------------------------
+# Predicted std against its meaning, seeding, the file path with joint columns, refinement that
+# fails on the calibrated model.
+def _cal_base_covariance(var_x=1e-6, var_gamma=1e-8):
+    """CAL's errors with a zero base error, and a covariance on base_x and base_gamma only: the
+    marker then moves by δx (no rotation) and turns by δγ about the base z axis, moving by δγ·ρ
+    (ρ its distance from that axis): position std √(var_x + var_γ ρ²), rotation std √var_γ."""
+    names = MODEL.parameters.names
+    e = CAL.e.copy()
+    e[[names.index(f"base_{c}") for c in ("x", "y", "z", "alpha", "beta", "gamma")]] = 0.0
+    C = np.zeros((P, P))
+    C[names.index("base_x"), names.index("base_x")] = var_x
+    C[names.index("base_gamma"), names.index("base_gamma")] = var_gamma
+    return Calibration(MODEL, e, C, np.array(["identified"] * P))
+
+
+def _expected_std(cal, q, var_x=1e-6, var_gamma=1e-8):
+    p_B = (np.linalg.inv(X_MB) @ MODEL.poses(q, cal.e)[0])[:3, 3]
+    return math.sqrt(var_x + var_gamma * (p_B[0] ** 2 + p_B[1] ** 2)), math.sqrt(var_gamma)
+
+
+def test_predicted_position_and_rotation_std_are_each_their_own():
+    cal = _cal_base_covariance()
+    for r in compensate(cal, TARGETS[:3], Q[0], max_correction_deg=5.0):
+        pos, rot = _expected_std(cal, r.q)
+        assert pos > 3 * rot                               # distinguishable: ρ is ~1 m
+        assert r.pred_position_std == pytest.approx(pos, rel=1e-9)
+        assert r.pred_angle_std == pytest.approx(rot, rel=1e-9)
+        assert r.angle_error < 1e-9 and r.position_error < 1e-9
+
+
+def test_position_std_bound_from_both_sides():
+    cal = _cal_base_covariance()
+    ok = compensate(cal, TARGETS[:1], Q[0], max_correction_deg=5.0)[0]
+    std_mm = ok.pred_position_std * 1e3
+    assert not compensate(cal, TARGETS[:1], Q[0], max_correction_deg=5.0,
+                          max_position_std_mm=std_mm * (1 + 1e-6))[0].refused
+    r = compensate(cal, TARGETS[:1], Q[0], max_correction_deg=5.0,
+                   max_position_std_mm=std_mm * (1 - 1e-6))[0]
+    assert r.refused and f"predicted position std {std_mm:.4g} mm exceeds" in r.reasons[0]
+
+
+def test_correction_bound_from_both_sides():
+    ok = compensate(CAL, TARGETS[:1], Q[0], max_correction_deg=5.0)[0]
+    corr = np.degrees(np.abs(ok.correction))
+    j = int(np.argmax(corr))
+    assert not compensate(CAL, TARGETS[:1], Q[0], max_correction_deg=corr[j] * (1 + 1e-6))[0].refused
+    r = compensate(CAL, TARGETS[:1], Q[0], max_correction_deg=corr[j] * (1 - 1e-6))[0]
+    assert r.refused and f"correction {corr[j]:.4g} deg on j{j + 1} " in r.reasons[0]
+
+
+def test_accepted_solutions_seed_the_next_target_refused_ones_do_not():
+    # target a from an explicit current configuration (a non-default branch); target b near it:
+    # b's branch must be the one nearest a's solution, not the one nearest the default start
+    rest = np.zeros(6)
+    branches = ur_analytic_ik(TABLE, TARGETS[0])
+    qa = branches[np.argmax(np.abs(branches - rest).max(axis=1))]   # far from the default start
+    qb = qa + np.array([0.05, -0.04, 0.03, 0.05, -0.05, 0.04])
+    Xa, Xb = forward_kinematics(TABLE, qa), forward_kinematics(TABLE, qb)
+    from drake_calib.tasks.ik import rank_branches
+    from_rest = rank_branches(ur_analytic_ik(TABLE, Xb), rest, MODEL.geometry.lower,
+                              MODEL.geometry.upper)[0]
+    assert np.abs(from_rest - qb).max() > 0.5                        # the test can fail
+    res = compensate(CAL, np.array([Xa, Xb]), None, q_current=[qa, None], max_correction_deg=5.0)
+    assert not any(r.refused for r in res)
+    assert np.abs(res[0].q_nominal - qa).max() < 1e-7
+    assert np.abs(res[1].q_nominal - qb).max() < 1e-7
+    # a refused target (its correction above the bound) does not seed the next one
+    tight = compensate(CAL, np.array([Xa]), None, q_current=[qa], max_correction_deg=5.0)[0]
+    bound = np.degrees(np.abs(tight.correction)).max() * (1 - 1e-6)
+    res = compensate(CAL, np.array([Xa, Xb]), rest, q_current=[qa, None],
+                     max_correction_deg=bound)
+    assert res[0].refused
+    assert np.abs(res[1].q_nominal - from_rest).max() < 1e-7 or res[1].q_nominal is None
+
+
+def test_compensate_file_reads_joint_columns_and_marker_frame(tmp_path, model_file):
+    cal = load_model(model_file)
+    table = cal.model.geometry.dh
+    branches = ur_analytic_ik(table, forward_kinematics(table, Q[1]))
+    other = branches[np.argmax(np.abs(branches - Q[1]).max(axis=1))]
+    X_flange = np.array([forward_kinematics(table, q) for q in (Q[1], Q[2])])
+    X_marker = flange_to_marker_target(cal, X_flange)
+    tg, out = tmp_path / "targets.csv", tmp_path / "joints.csv"
+    # row 1 names a far branch as its current configuration, row 2 none (the previous solution)
+    tg.write_text(_targets_csv(X_marker, ["A", "B"], q=[other, None]))
+    res = compensate_file(model_file, tg, out, frame="marker", q_start=Q[2],
+                          max_correction_deg=5.0)
+    # (the marker targets hold the calibrated frames: the nominal branch is near, not at, other)
+    assert np.abs(res[0].q_nominal - other).max() < 0.1 < np.abs(res[0].q_nominal - Q[1]).max()
+    from drake_calib.tasks.ik import rank_branches
+    b2 = ur_analytic_ik(table, np.linalg.inv(cal.model.X_MB) @ X_marker[1]
+                        @ np.linalg.inv(cal.model.X_ER))
+    assert np.abs(res[1].q_nominal - rank_branches(b2, res[0].q)[0]).max() < 1e-7
+    reached = cal.model.poses(np.array([r.q for r in res]), cal.e)
+    assert _errors(reached, X_marker)[0] < 1e-9                      # marker targets, in M
+    text = out.read_text()
+    assert "(marker targets)" in text.splitlines()[0]
+    rows = [ln.split(",") for ln in text.splitlines()[1:]]
+    head = rows[0]
+    for r, row in zip(res, rows[1:]):
+        vals = dict(zip(head, row))
+        assert float(vals["pred_pos_std_mm"]) == pytest.approx(r.pred_position_std * 1e3, rel=1e-9)
+        assert float(vals["pred_rot_std_deg"]) == pytest.approx(math.degrees(r.pred_angle_std),
+                                                                rel=1e-9)
+        assert float(vals["nominal_j1_deg"]) == pytest.approx(math.degrees(r.q_nominal[0]))
+    # the same file read as flange targets (in the base frame) lies far out of reach
+    with pytest.raises(InputError, match="line 3 \\(target A\\): refused: unreachable"):
+        compensate_file(model_file, tg, tmp_path / "f.csv", q_start=Q[2], max_correction_deg=5.0)
+
+
+def test_a_target_the_nominal_arm_reaches_but_the_calibrated_one_cannot_is_refused():
+    # the arm stretched (elbow at 0): the nominal arm reaches the target exactly; the calibrated
+    # one, its upper arm 5 mm shorter, falls short of it: refinement cannot converge (within
+    # ±0.5 rad of the configuration: another branch would reach it, turned by 174° on j6)
+    names = MODEL.parameters.names
+    e = np.zeros(P)
+    e[names.index("a2")] = 5e-3           # a2 = −612 mm: +5 mm shortens the upper arm
+    cal = Calibration(MODEL, e, np.eye(P) * 1e-10, np.array(["identified"] * P))
+    q = np.array([0.3, -0.7, 0.0, 0.4, 1.1, 0.2])
+    X = forward_kinematics(TABLE, q)
+    r = compensate(cal, X[None], q, max_correction_deg=90.0, lower=q - 0.5, upper=q + 0.5)[0]
+    assert r.refused and r.reasons[0].startswith("unreachable: refinement on the calibrated "
+                                                 "model"), r.reasons
+    assert np.abs(r.q_nominal - q).max() < 1e-9      # the nominal arm reached it
+    # it stops short by about the 5 mm the upper arm lacks
+    assert 1e-3 < r.position_error < 6e-3 and f"error {r.position_error * 1e3:.3g} mm" in r.reasons[0]
+
+
+def test_a_refused_result_holds_no_joints_and_nan_errors_and_default_labels():
+    far = TARGETS[:2].copy()
+    far[1, :3, 3] = [3.0, 0.0, 0.5]
+    res = compensate(CAL, far, Q[0], max_correction_deg=5.0)
+    assert [r.label for r in res] == ["1", "2"]
+    r = res[1]
+    assert r.refused and r.q is None and r.q_nominal is None and r.correction is None
+    assert all(math.isnan(v) for v in (r.position_error, r.angle_error, r.pred_position_std,
+                                       r.pred_angle_std))
+    assert not res[0].refused and res[0].label == "1" and res[0].time_s > 0
+    # no branch within the limits: the same, the reason names the limits
+    r = compensate(CAL, TARGETS[:1], Q[0], lower=Q[0] + 0.5, upper=Q[0] + 0.6,
+                   labels=["X"])[0]
+    assert r.label == "X" and r.reasons[0].startswith("joint limits: none of the")
+    assert r.q is None and r.q_nominal is None and math.isnan(r.position_error)
+    assert math.isnan(r.pred_angle_std) and math.isnan(r.angle_error)
+
+
+def test_without_a_start_the_branch_nearest_the_middle_of_the_limits_is_taken():
+    from drake_calib.tasks.ik import rank_branches
+    g = MODEL.geometry
+    for lo, hi in ((g.lower, g.upper), (np.full(6, -1.0), np.full(6, 2 * np.pi))):
+        rest = 0.5 * (np.maximum(lo, -np.pi) + np.minimum(hi, np.pi))   # 0, or (π−1)/2
+        for X in TARGETS[:4]:
+            want = rank_branches(ur_analytic_ik(TABLE, X), rest, lo, hi)
+            if not len(want):
+                continue
+            r = compensate(CAL, X[None], None, max_correction_deg=5.0, lower=lo, upper=hi)[0]
+            assert np.abs(r.q_nominal - want[0]).max() < 1e-7
+
+
+def test_tracker_scale_errors_are_the_tracker_s_not_the_robot_s():
+    from drake_calib.model.terms import TrackerScale
+    m = dh_model(TABLE, X_MB, X_ER, [TrackerScale()])
+    e = np.zeros(m.num_parameters)
+    e[:36] = CAL.e
+    e[m.parameters.indices(["scale_x", "scale_y", "scale_z"])] = [2e-3, -1e-3, 1.5e-3]
+    cal = Calibration(m, e, np.eye(m.num_parameters) * 1e-10,
+                      np.array(["identified"] * m.num_parameters))
+    # flange targets: reached by the robot (scale zeroed), as the plain calibration reaches them
+    a = compensate(cal, TARGETS[:2], Q[0], max_correction_deg=5.0)
+    b = compensate(CAL, TARGETS[:2], Q[0], max_correction_deg=5.0)
+    assert np.abs(np.array([r.q for r in a]) - np.array([r.q for r in b])).max() < 1e-9
+    # marker targets in M are measured through the tracker: its scale applies
+    X_M = m.poses(Q[:2], e)
+    c = compensate(cal, X_M, Q[0], frame="marker", q_current=list(Q[:2]), max_correction_deg=5.0)
+    assert _errors(m.poses(np.array([r.q for r in c]), e), X_M)[0] < 1e-9
+    assert np.abs(np.array([r.q for r in c]) - Q[:2]).max() < 1e-7
+
+
+@pytest.mark.parametrize("side", ["upper", "lower"])
+def test_joint_limit_after_refinement_from_both_sides(side):
+    ok = compensate(CAL, TARGETS[:1], Q[0], max_correction_deg=5.0)[0]
+    c = ok.correction
+    j = int(np.argmax(c)) if side == "upper" else int(np.argmin(c))
+    assert (c[j] > 1e-5) if side == "upper" else (c[j] < -1e-5)
+    lo, hi = MODEL.geometry.lower.copy(), MODEL.geometry.upper.copy()
+    # exactly at the refined value: accepted
+    (hi if side == "upper" else lo)[j] = ok.q[j]
+    assert not compensate(CAL, TARGETS[:1], Q[0], max_correction_deg=5.0, lower=lo, upper=hi)[0].refused
+    # between the nominal and the refined value: refused, naming the joint, value and limits
+    (hi if side == "upper" else lo)[j] = ok.q_nominal[j] + 0.5 * c[j]
+    r = compensate(CAL, TARGETS[:1], Q[0], max_correction_deg=5.0, lower=lo, upper=hi)[0]
+    name = MODEL.geometry.joints[j].name
+    assert r.reasons == (f"joint limits: j{j + 1} ({name}) at {math.degrees(ok.q[j]):.6g} deg "
+                         f"leaves its limits [{math.degrees(lo[j]):.6g} deg, "
+                         f"{math.degrees(hi[j]):.6g} deg]",)
+    assert r.q is not None and r.q_nominal is not None
+
+
+# ----------------------------------------------------------------------------------------------
+_TARGET_FILE_ERRORS = [
+    ('unknown column', ['target,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg,w_mm'], "T: line 1, column 'w_mm': unknown column (expected target, x/y/z_mm|m, rx/ry/rz_deg|rad, j<k>_deg|rad (revolute) or j<k>_mm|m (prismatic))"),
+    ('unknown unit', ['target,x_in,y_mm,z_mm,rx_deg,ry_deg,rz_deg'], "T: line 1, column 'x_in': unknown column (expected target, x/y/z_mm|m, rx/ry/rz_deg|rad, j<k>_deg|rad (revolute) or j<k>_mm|m (prismatic))"),
+    ('rot unit mm', ['target,x_mm,y_mm,z_mm,rx_mm,ry_mm,rz_mm'], "T: line 1, column 'rx_mm': unknown column (expected target, x/y/z_mm|m, rx/ry/rz_deg|rad, j<k>_deg|rad (revolute) or j<k>_mm|m (prismatic))"),
+    ('mixed rot', ['target,x_mm,y_mm,z_mm,rx_deg,ry_rad,rz_deg'], "T: line 1, column 'ry_rad': duplicate column or mixed units in a group"),
+    ('duplicate', ['target,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg,x_mm'], "T: line 1, column 'x_mm': duplicate column or mixed units in a group"),
+    ('missing z', ['target,x_mm,y_mm,rx_deg,ry_deg,rz_deg'], "T: line 1, column 'z': missing column"),
+    ('missing target', ['x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg'], "T: line 1, column 'target': missing column"),
+    ('joints short', ['target,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg,j1_deg,j2_deg'], "T: line 1, column 'j3': missing column"),
+    ('joint gap', ['target,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg,j1_deg,j2_deg,j3_deg,j4_deg,j5_deg,j7_deg'], "T: line 1, column 'j6': missing column"),
+    ('missing name', ['target,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg', ',1,2,3,0,0,0'], "T: line 2, column 'target': missing target name"),
+    ('implausible pos', ['target,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg', 'A,1.1e8,2,3,0,0,0'], "T: line 2, column 'x_mm' (target A): implausible value 1.1e+08 (|value| must stay within 1e+08)"),
+    ('implausible rot', ['target,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg', 'A,1,2,3,0,60000,0'], "T: line 2, column 'ry_deg' (target A): implausible value 60000 (|value| must stay within 57295.8)"),
+    ('partial joints', ['target,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg,j1_deg,j2_deg,j3_deg,j4_deg,j5_deg,j6_deg', 'A,1,2,3,0,0,0,1,,3,4,5,6'], "T: line 2, column 'j2_deg' (target A): joint columns must be all filled or all empty"),
+    ('fields', ['target,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg', 'A,1,2,3,0,0'], 'T: line 2: 6 fields but the header has 7'),
+    ('seven joints', ['target,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg,'
+                      + ','.join(f'j{i}_deg' for i in range(1, 8))],
+     "T: line 1: joint columns must be exactly j1..j6"),
+]
+
+
+@pytest.mark.parametrize("case, lines, message", _TARGET_FILE_ERRORS, ids=[c[0] for c in _TARGET_FILE_ERRORS])
+def test_target_file_error_messages_in_full(tmp_path, case, lines, message):
+    f = tmp_path / "t.csv"
+    f.write_text("\n".join(lines) + "\n")
+    with pytest.raises(InputError) as info:
+        read_targets(f)
+    assert str(info.value).replace(str(f), "T") == message
+
+
+def test_target_joint_columns_in_radians_and_millimetres(tmp_path):
+    f = tmp_path / "t.csv"
+    f.write_text("target,x_m,y_m,z_m,rx_rad,ry_rad,rz_rad,j1_rad,j2_deg,j3_rad,j4_deg,j5_rad,j6_deg\n"
+                 "A,1,2,3,0.1,0.2,0.3,0.5,30,-0.5,-30,1,90\n")
+    t = read_targets(f)
+    np.testing.assert_allclose(t.q_current[0], [0.5, math.radians(30), -0.5, math.radians(-30), 1,
+                                                math.radians(90)])
+    np.testing.assert_allclose(t.X[0, :3, 3], [1, 2, 3])
+    f.write_text("target,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg,j1_mm\nA,1,2,3,0,0,0,250\n")
+    assert read_targets(f, num_joints=1).q_current[0] == pytest.approx([0.25])
+
+
+def test_compensate_file_output_columns_values_and_refusals(tmp_path, model_file):
+    cal = load_model(model_file)
+    table = cal.model.geometry.dh
+    targets = np.array([forward_kinematics(table, q) for q in Q[:3]])
+    tg, out = tmp_path / "targets.csv", tmp_path / "joints.csv"
+    # the file written in the extrinsic xyz convention, read with euler="xyz"
+    lines = ["target,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg"]
+    for k, X in enumerate(targets):
+        ang = np.degrees(matrix_to_euler(X[:3, :3], "xyz"))
+        lines.append(f"T{k}," + ",".join(f"{v:.15g}" for v in [*X[:3, 3] * 1e3, *ang]))
+    tg.write_text("\n".join(lines) + "\n")
+    res = compensate_file(model_file, tg, out, euler="xyz", q_start=Q[0], max_correction_deg=5.0)
+    assert _errors(calibrated_flange_pose(cal, np.array([r.q for r in res])), targets)[0] < 1e-9
+    assert np.abs(res[0].q_nominal - Q[0]).max() < 1e-7          # q_start picks the first branch
+    text = out.read_text().splitlines()
+    assert text[0] == f"# compensated joints for {tg} (flange targets) with model {model_file}"
+    units = [f"j{i}_deg" for i in range(1, 7)]
+    assert text[1].split(",") == (["target"] + units + ["nominal_" + u for u in units]
+                                  + ["correction_" + u for u in units]
+                                  + ["pred_pos_std_mm", "pred_rot_std_deg", "pos_error_mm",
+                                     "rot_error_deg"])
+    for r, line in zip(res, text[2:]):
+        v = line.split(",")
+        assert v[0] == r.label
+        nums = np.array([float(x) for x in v[1:]])
+        np.testing.assert_allclose(nums[:18], np.degrees(np.concatenate(
+            [r.q, r.q_nominal, r.correction])), rtol=1e-11, atol=1e-11)
+        np.testing.assert_allclose(nums[18:], [r.pred_position_std * 1e3,
+                                               math.degrees(r.pred_angle_std),
+                                               r.position_error * 1e3,
+                                               math.degrees(r.angle_error)], rtol=1e-11,
+                                   atol=1e-15)
+    # two refused rows, one with two reasons: each named, joined by "; ", reasons by ", "
+    bad = targets.copy()
+    bad[0, :3, 3] = [3.0, 0.0, 0.5]
+    lines = ["target,x_mm,y_mm,z_mm,rx_deg,ry_deg,rz_deg"]
+    for k, X in enumerate(bad):
+        lines.append(f"T{k}," + ",".join(f"{v:.15g}" for v in [*X[:3, 3] * 1e3,
+                                                                 *np.degrees(matrix_to_euler(
+                                                                     X[:3, :3]))]))
+    tg.write_text("\n".join(lines) + "\n")
+    with pytest.raises(InputError) as info:
+        compensate_file(model_file, tg, tmp_path / "n.csv", q_start=Q[0],
+                        max_correction_deg=1e-4, max_position_std_mm=1e-9)
+    msg = str(info.value)
+    assert msg.startswith(f"{tg}: line 2 (target T0): refused: unreachable")
+    assert f"; {tg}: line 3 (target T1): refused: correction " in msg
+    assert f"; {tg}: line 4 (target T2): refused: correction " in msg
+    assert msg.count(" mm, predicted position std ") + msg.count(" deg, predicted position std ") == 2
+    assert msg.endswith(f" — nothing written to {tmp_path / 'n.csv'}")
