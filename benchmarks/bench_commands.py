@@ -86,6 +86,11 @@ def measure(*, quick: bool = False, only=None, jobs: int | None = None, log=None
     env = dict(os.environ)
     env["PYTHONPATH"] = ROOT + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     env.pop("PYTHONWARNINGS", None)
+    # As a user runs it: with the package's bytecode cached (pip compiles an installed package;
+    # an editable one caches on its first run). Machines that set PYTHONDONTWRITEBYTECODE (these
+    # do) would otherwise compile every module of drake_calib in every run (+30 ms of calibrate).
+    bytecode = subprocess.run([sys.executable, "-m", "compileall", "-q",
+                               os.path.join(ROOT, "drake_calib")], capture_output=True).returncode
     numpy_times, out = [], []
     load0 = os.getloadavg() if hasattr(os, "getloadavg") else None
     with tempfile.TemporaryDirectory() as tmp:
@@ -121,7 +126,8 @@ def measure(*, quick: bool = False, only=None, jobs: int | None = None, log=None
     load1 = os.getloadavg() if hasattr(os, "getloadavg") else None
     return {"commands": out, "numpy_times_s": numpy_times,
             "loadavg_start": list(load0) if load0 else None,
-            "loadavg_end": list(load1) if load1 else None, "cpu_count": os.cpu_count()}
+            "loadavg_end": list(load1) if load1 else None, "cpu_count": os.cpu_count(),
+            "bytecode_cached": bytecode == 0}
 
 
 def _met(c: dict) -> bool:
