@@ -244,6 +244,18 @@ TARGET_10000_S = 0.4          # identify lm at N = 10 000
 TARGET_SLOPE = 1.1            # log-log slope of the two largest sizes: "growth stays linear"
 
 
+def _time_target(name: str, asked: str, cell, limit_s: float, absent: str, *,
+                 repeats: bool = False):
+    """A Targets row "median ≤ limit" for one identification cell (None: not measured)."""
+    from bench_common import Target
+    if cell is None:
+        return Target(name, asked, absent, None)
+    st = cell["stats_s"]
+    notes = f"min {fmt_time(st['min'])}, max {fmt_time(st['max'])}" + (
+        f", {st['n']} rep" if repeats else "")
+    return Target(name, asked, fmt_time(st["median"]), st["median"] <= limit_s, notes)
+
+
 def targets(out: dict) -> list:
     """The identification rows of the Targets table from :func:`run`'s output."""
     from bench_common import Target
@@ -262,19 +274,11 @@ def targets(out: dict) -> list:
         f"{fmt_time(c30['stats_s']['median'] * sp)})", None if sp is None else sp >= TARGET_SPEEDUP_30,
         "the study FD+LM runs on the same residual kernel, so it gains from it too"
         if sp is not None else "needs N=30 and the study method (no --skip-study)"))
-    rows.append(Target(
-        "identify lm N=30, absolute", f"≤ {fmt_time(TARGET_ABS_30_S)} (the issue's equivalent)",
-        "not run" if c30 is None else fmt_time(c30["stats_s"]["median"]),
-        None if c30 is None else c30["stats_s"]["median"] <= TARGET_ABS_30_S,
-        "" if c30 is None else f"min {fmt_time(c30['stats_s']['min'])}, "
-        f"max {fmt_time(c30['stats_s']['max'])}"))
-    c10k = lm(10000)
-    rows.append(Target(
-        "identify lm N=10000", f"≤ {TARGET_10000_S:g} s",
-        "not run (--large)" if c10k is None else fmt_time(c10k["stats_s"]["median"]),
-        None if c10k is None else c10k["stats_s"]["median"] <= TARGET_10000_S,
-        "" if c10k is None else f"min {fmt_time(c10k['stats_s']['min'])}, "
-        f"max {fmt_time(c10k['stats_s']['max'])}, {c10k['stats_s']['n']} rep"))
+    rows.append(_time_target("identify lm N=30, absolute",
+                             f"≤ {fmt_time(TARGET_ABS_30_S)} (the issue's equivalent)", c30,
+                             TARGET_ABS_30_S, "not run"))
+    rows.append(_time_target("identify lm N=10000", f"≤ {TARGET_10000_S:g} s", lm(10000),
+                             TARGET_10000_S, "not run (--large)", repeats=True))
     g = out.get("growth") or {}
     slope = g.get("loglog_slope_last_pair")
     sizes = out.get("sizes", [])
