@@ -175,3 +175,25 @@ def test_covariance_predicts_the_error(sim_model, data):
             pred = predicted_pose_std(sim_model, res.covariance / res.sigma_factor**2, unseen, res.e)[:, 0]
     ratio = np.sqrt(np.mean(errs)) / np.sqrt(np.mean(pred**2))
     assert 0.7 < ratio < 1.4
+
+
+def test_structural_rank_is_not_reused_across_problems_that_differ_in_rank():
+    """The cached structural rank is keyed by what sets it: on one model, trusting the rotation
+    rows identifies 28 directions of the 36 (SPEC §3) and positions only 25 (the marker's three
+    orientation errors leave the data); asking in either order gives each its own rank."""
+    from drake_calib.estimation import solvers
+    from drake_calib.model.kinematic_model import build_model
+    from drake_calib.model.poses import pose_from_xyz_euler
+    from drake_calib.model.spec import Marker, ModelSpec
+    from drake_calib.estimation.problem import CalibrationProblem
+    m = build_model(ModelSpec("ur10"), X_MB=pose_from_xyz_euler([1.8, 0.4, -0.3], [0.1, -0.05, 2.4]),
+                    tool=Marker(pose_from_xyz_euler([0, 0.05, 0.1], [-1.57, 0, 0])))
+    lo, hi = m.geometry.sampling_limits()
+    q = np.random.default_rng(0).uniform(lo, hi, (40, len(lo)))
+    X = m.poses(q)
+    full = CalibrationProblem(m, q, X_meas=X, trust_rotation=True)
+    positions = CalibrationProblem(m, q, X_meas=X, trust_rotation=False)
+    assert (solvers.structural_rank(full), solvers.structural_rank(positions)) == (28, 25)
+    m2 = build_model(ModelSpec("ur10"), X_MB=m.X_MB, tool=m.tool)
+    p2 = CalibrationProblem(m2, q, X_meas=X, trust_rotation=False)
+    assert solvers.structural_rank(p2) == 25

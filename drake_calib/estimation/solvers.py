@@ -39,18 +39,15 @@ from drake_calib.io.setup import LOSSES, METHODS, SPLITS   # the set-up's vocabu
 def structural_rank(problem: CalibrationProblem, samples: int = 60, seed: int = 0) -> int:
     """Rank of the free columns over random configurations inside the joint limits: what a
     well-spread pose set identifies. A data set with a lower rank is rank deficient.
-    Cached per model and mask (it depends on nothing else)."""
-    key = (samples, seed, problem.free.tobytes())
-    cache = problem.model.__dict__.setdefault("_structural_rank_cache", {})
-    if key not in cache:
-        shared = problem.model.geometry.__dict__.setdefault("_structural_rank_cache", {})
-        skey = key + _structure_key(problem)
-        if skey not in shared:
-            if len(shared) > 256:
-                shared.clear()
-            shared[skey] = _structural_rank(problem, samples, seed)
-        cache[key] = shared[skey]
-    return cache[key]
+    Cached on the robot's geometry, keyed by the mask and everything else the rank depends on
+    (:func:`_structure_key`)."""
+    key = (samples, seed, problem.free.tobytes()) + _structure_key(problem)
+    shared = problem.model.geometry.__dict__.setdefault("_structural_rank_cache", {})
+    if key not in shared:
+        if len(shared) > 256:
+            shared.clear()
+        shared[key] = _structural_rank(problem, samples, seed)
+    return shared[key]
 
 
 def _structure_key(problem: CalibrationProblem) -> tuple:
