@@ -38,6 +38,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import re
+import threading
 import types
 
 import numpy as np
@@ -305,19 +306,32 @@ _WORKER_REUSE: dict = {}
 _TOKENS = iter(range(1, 2**62))
 
 
+_REUSE_LOCK = threading.Lock()
+
+
 def _next_token() -> tuple:
     return (os.getpid(), next(_TOKENS))
+
+
+def _reuse_for(token: tuple) -> "_Reuse":
+    """The :class:`_Reuse` of comparison ``token`` in this process. A worker process (another
+    pid than the comparison's) forgets earlier comparisons; the calling process keeps the
+    entries of comparisons other threads are running (each removes its own when it ends)."""
+    with _REUSE_LOCK:
+        reuse = _WORKER_REUSE.get(token)
+        if reuse is None:
+            if token[0] != os.getpid():
+                _WORKER_REUSE.clear()
+            reuse = _WORKER_REUSE[token] = _Reuse()
+        return reuse
 
 
 def _candidate_task(task) -> tuple[dict, CrossValidation]:
     """One candidate of :func:`compare_candidates`: its entry (plain values) and its folds'
     errors. Runs in the calling process or in a worker."""
     token, setup, meas, n, k, folds, seed, calibration_fit = task
-    if token not in _WORKER_REUSE:
-        _WORKER_REUSE.clear()          # a worker of an earlier comparison: forget it
-        _WORKER_REUSE[token] = _Reuse()
     cv, cal, problem = evaluate_candidate(setup, meas, n, k=k, folds=folds, seed=seed,
-                                          reuse=_WORKER_REUSE[token], record=calibration_fit)
+                                          reuse=_reuse_for(token), record=calibration_fit)
     res = cal.result
     entry = {"name": n, "parameters": cal.model.num_parameters,
              "effective_parameters": float(res.effective_parameters),

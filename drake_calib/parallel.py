@@ -93,18 +93,19 @@ def _run(func, items, jobs, progress, on_result) -> list:
                                    initializer=_worker_init)
     except (OSError, ImportError, NotImplementedError):   # no /dev/shm, no semaphores: serial
         return _run(func, items, 1, progress, on_result)
-    main = threading.current_thread() is threading.main_thread()
-    # workers inherit the SIGINT disposition at fork: ignore it while they start
-    old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+    release = _hold_sigint() if threading.current_thread() is threading.main_thread() else None
     try:
         try:
             futures = [pool.submit(func, item) for item in items]
         except OSError:                     # no process could be started (limits): serial
             _stop(pool)
             return _run(func, items, 1, progress, on_result)
+        except BrokenProcessPool:
+            raise WorkerDied("a worker process ended while the tasks were handed out; rerun "
+                             "with --jobs 1") from None
         finally:
-            if main:
-                signal.signal(signal.SIGINT, old)
+            if release:
+                release()                   # a Ctrl-C pressed meanwhile arrives here
         out = []
         for i, f in enumerate(futures):
             try:
@@ -121,6 +122,17 @@ def _run(func, items, jobs, progress, on_result) -> list:
     except BaseException:
         _stop(pool)
         raise
+
+
+def _hold_sigint():
+    """Hold Ctrl-C while the workers start (forked, they inherit this state until their
+    initializer ignores SIGINT): blocked, so one pressed meanwhile is delivered when released,
+    not lost; where signals cannot be blocked, ignored. Returns the release function."""
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        return lambda: signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    return lambda: signal.signal(signal.SIGINT, old)
 
 
 def _stop(pool) -> None:

@@ -5,6 +5,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import numpy as np
@@ -110,7 +111,9 @@ def test_ctrl_c_with_workers_exits_130_without_tracebacks():
     p = subprocess.Popen([sys.executable, "-m", "drake_calib.cli", "crossval", EXP, "--setup",
                           "paper-experiment", "--nested", "--jobs", "2"], cwd=ROOT, env=env,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                         start_new_session=True)
+                         start_new_session=True,   # Ctrl-C as a terminal gives it, even when
+                         # this test runs with SIGINT ignored (a background job, nohup, mutmut)
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         line = p.stderr.readline()            # the first progress line: the work has begun
         assert "drake-calib" in line
@@ -158,3 +161,21 @@ def test_run_tasks_falls_back_to_this_process_when_no_worker_can_start(monkeypat
     monkeypatch.setattr(concurrent.futures, "ProcessPoolExecutor", refuse)
     out = run_tasks(_square, range(4), 2)
     assert [v for v, _ in out] == [0, 1, 4, 9] and {p for _, p in out} == {os.getpid()}
+
+
+def test_a_ctrl_c_while_workers_start_is_delivered_after_not_lost():
+    """While the pool forks its workers Ctrl-C is held (blocked), not ignored: one pressed then
+    raises KeyboardInterrupt as soon as it is released, so the command still stops with 130."""
+    from drake_calib.parallel import _hold_sigint
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        release = _hold_sigint()
+        # pressed while the workers start (sent to this thread, the one that forks: another
+        # thread of the process receiving it raises here at once, which stops the pool too)
+        signal.pthread_kill(threading.get_ident(), signal.SIGINT)
+        time.sleep(0.05)                                 # nothing happens yet
+        with pytest.raises(KeyboardInterrupt):
+            release()
+            time.sleep(0.05)                             # (delivered at the next bytecode)
+    finally:
+        signal.signal(signal.SIGINT, old)

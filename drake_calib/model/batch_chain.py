@@ -291,7 +291,7 @@ class BatchPlan:
             G = self._g(0, q, e, features, c)
             for i in range(m):
                 np.matmul(Fs[:, :, i, :], G[i], out=Fs[:, :, i + 1, :])
-        X = np.ascontiguousarray(Fs[:, :, m, :])
+        X = Fs[:, :, m, :].copy()           # a copy: Fs is this thread's scratch buffer
         if not jacobian:
             return X[:, None], None
         J = np.empty((N, 6, P))
