@@ -137,3 +137,23 @@ def test_position_data_and_model_must_have_the_same_targets():
         one.residuals(SMR, Q, None)
     with pytest.raises(ValueError, match="the model has 2 targets, the data 1"):
         one.residuals_and_jacobian(SMR, Q, None)
+
+
+def test_a_rounded_measured_rotation_is_taken_as_its_nearest_rotation():
+    """Tracker matrices rounded to 4 decimals are not rotations: the pose residual uses the
+    nearest rotation (SVD), so the fast closed-form path agrees with scipy's quaternion path
+    (which projects the same way); exact rotations are used as given."""
+    from scipy.spatial.transform import Rotation
+    from drake_calib.estimation.observation import PoseObservation
+    from drake_calib.model.poses import make_pose, pose_residual
+    rng = np.random.default_rng(3)
+    R = Rotation.random(20, random_state=4).as_matrix()
+    X_meas = make_pose(np.round(R, 4), rng.normal(size=(20, 3)))
+    X_pred = make_pose(Rotation.random(20, random_state=5).as_matrix(), rng.normal(size=(20, 3)))
+    obs = PoseObservation(X_meas)
+    Rn = obs.X_meas[:, :3, :3]
+    np.testing.assert_allclose(Rn @ np.swapaxes(Rn, 1, 2), np.broadcast_to(np.eye(3), Rn.shape),
+                               atol=1e-12)
+    np.testing.assert_allclose(obs._residual(X_pred)[0], pose_residual(X_pred, X_meas), atol=1e-12)
+    exact = make_pose(R, np.zeros((20, 3)))
+    assert np.array_equal(PoseObservation(exact).X_meas, exact)

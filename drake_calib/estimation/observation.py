@@ -21,7 +21,8 @@ import dataclasses
 
 import numpy as np
 
-from drake_calib.model.poses import check_sequence, inv_left_jacobian_so3, wrap_angle
+from drake_calib.model.poses import (check_sequence, inv_left_jacobian_so3, nearest_rotations,
+                                     wrap_angle)
 from drake_calib.model.rotations_fast import (euler_from_matrix, euler_rates_from_omega,
                                               pose_residual_fast)
 
@@ -39,7 +40,13 @@ class PoseObservation:
     def __post_init__(self):
         if self.rotation not in ("log", "euler"):
             raise ValueError(f"rotation residual must be 'log' or 'euler', got {self.rotation!r}")
-        object.__setattr__(self, "X_meas", np.asarray(self.X_meas, float).reshape(-1, 4, 4))
+        X = np.asarray(self.X_meas, float).reshape(-1, 4, 4)
+        R_given = X[:, :3, :3]
+        R = nearest_rotations(R_given)          # a measured matrix rounded (4 decimals, …):
+        if R is not R_given:                    # its nearest rotation, as scipy's path took
+            X = X.copy()
+            X[:, :3, :3] = R
+        object.__setattr__(self, "X_meas", X)
         angles = (euler_from_matrix(self.X_meas[:, :3, :3], check_sequence(self.euler))
                   if self.rotation == "euler" else None)
         object.__setattr__(self, "_angles", angles)

@@ -86,10 +86,9 @@ class CalibrationProblem:
             raise InputError(f"rotation_residual must be 'log' or 'euler', "
                              f"got {self.rotation_residual!r}")
         if self.X_meas is not None:
-            self.X_meas = np.asarray(self.X_meas, float).reshape(-1, 4, 4)
-            data = self.X_meas
             self.observation = PoseObservation(self.X_meas, self.rotation_residual, self.euler,
                                                self.trust_rotation)
+            self.X_meas = data = self.observation.X_meas
         else:
             self.p_meas = np.asarray(self.p_meas, float).reshape(len(self.p_meas), -1, 3)
             data = np.nan_to_num(self.p_meas)

@@ -210,6 +210,19 @@ def error_stats(X_pred, X_meas, seq: str = "XYZ") -> dict:
             "angle_deg": norm_stats(np.degrees(np.linalg.norm(r[:, 3:], axis=1)))}
 
 
+def nearest_rotations(R: np.ndarray) -> np.ndarray:
+    """Matrices (…, 3, 3) that are not orthogonal to 1e-12 replaced by the nearest rotation
+    (SVD, as scipy's ``Rotation.from_matrix`` does); the others returned as they are (R itself
+    when all are)."""
+    ortho = np.all(np.abs(R @ np.swapaxes(R, -1, -2) - np.eye(3)) <= 1e-12, axis=(-2, -1))
+    if np.all(ortho):
+        return R
+    R = R.copy()
+    U, _, Vt = np.linalg.svd(R[~ortho], full_matrices=False)
+    R[~ortho] = U @ Vt
+    return R
+
+
 # --- Rotation conversions in numpy (scipy's algorithms, without importing scipy.spatial: its
 # package import costs ~0.2 s, a third of a `calibrate` run). scipy's Rotation is the test oracle
 # (tests/test_poses.py): the results agree to a few ulp.
@@ -223,11 +236,7 @@ def _quat_from_matrix(R: np.ndarray) -> np.ndarray:
     if np.any(bad):
         raise ValueError("Non-positive determinant (left-handed or null coordinate frame) in "
                          "rotation matrix")
-    ortho = np.all(np.abs(R @ np.swapaxes(R, -1, -2) - np.eye(3)) <= 1e-12, axis=(-2, -1))
-    if not np.all(ortho):
-        R = R.copy()
-        U, _, Vt = np.linalg.svd(R[~ortho], full_matrices=False)
-        R[~ortho] = U @ Vt
+    R = nearest_rotations(R)
     tr = R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2]
     choice = np.argmax(np.stack([R[..., 0, 0], R[..., 1, 1], R[..., 2, 2], tr], axis=-1),
                        axis=-1)[..., None]
