@@ -74,13 +74,24 @@ def test_crossval_nested_same_output_with_1_and_2_jobs(capsys):
     assert len(doc["candidates"]) == 3 and doc["nested"]["folds"] == 4
 
 
-def test_model_auto_same_model_file_with_1_and_2_jobs(tmp_path, capsys):
+def test_model_auto_same_model_file_with_1_and_2_jobs(tmp_path, capsys, monkeypatch):
+    """The same model file with 1 and 2 jobs — and with 2 the candidates really ran in a pool of
+    2 workers (no silent fall-back to this process, which would compare serial with serial)."""
+    from drake_calib import parallel
     from drake_calib.cli import main
+    pools, run = [], parallel._run
+
+    def spy(func, items, jobs, *rest):      # every pool asked for, the serial fall-back's too
+        pools.append(jobs)
+        return run(func, items, jobs, *rest)
+
+    monkeypatch.setattr(parallel, "_run", spy)
     texts = []
     for jobs in ("1", "2"):
         out = tmp_path / f"m{jobs}.yaml"
         assert main(["calibrate", EXP, "--setup", "paper-experiment", "--model", "auto",
                      "--jobs", jobs, "-o", str(out)]) == 0
+        assert pools[-1] == int(jobs)
         err = capsys.readouterr().err
         assert "model chosen: compliance-3" in err
         texts.append([line for line in out.read_text().splitlines()
