@@ -58,6 +58,12 @@ _CONTINUITY_TOL = 1e-9     # m and rad: a segment must start where the previous 
 POSE_SIZE = 7              # x, y, z, qw, qx, qy, qz (as the tracker's measured_poses)
 
 
+def python_value() -> AbstractValue:
+    """A cache entry's allocation for any Python object (``Value[object]``). Holds a
+    placeholder, not None: Drake 1.58's ``AbstractValue.Make(None)`` raises."""
+    return AbstractValue.Make(object())
+
+
 # ---------------------------------------------------------------------- fast single-pose math
 def _skew(w) -> np.ndarray:
     return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
@@ -486,7 +492,7 @@ class CartesianReference(LeafSystem):
             raise TypeError(f"path must be a CartesianPath, got {type(path).__name__}")
         self._path = path
         self._value = self.DeclareCacheEntry(
-            "path value", ValueProducer(allocate=lambda: AbstractValue.Make(None),
+            "path value", ValueProducer(allocate=python_value,
                                         calc=self._calc_value), {self.time_ticket()})
         deps = {self._value.ticket()}
         self._pose_port = self.DeclareVectorOutputPort(

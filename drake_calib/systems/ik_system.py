@@ -77,7 +77,6 @@ import math
 import time
 
 import numpy as np
-from pydrake.common.value import AbstractValue
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.controllers import InverseDynamicsController
@@ -86,7 +85,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 from drake_calib.errors import InputError
 from drake_calib.model.kinematic_model import KinematicModel
 from drake_calib.model.plant import add_robot, set_kinematic_errors
-from drake_calib.systems.cartesian import POSE_SIZE, pose_from_vector
+from drake_calib.systems.cartesian import POSE_SIZE, pose_from_vector, python_value
 from drake_calib.tasks.ik import IKInfo, refine_ik, solve_ik
 
 KINEMATICS = ("auto", "plant", "model")
@@ -256,7 +255,7 @@ class ModelIK(LeafSystem):
         self._velocity_port = self.DeclareVectorInputPort("V_MR_desired", 6)
         self._acceleration_port = self.DeclareVectorInputPort("A_MR_desired", 6)
         self._solution = self.DeclareCacheEntry(
-            "ik solution", ValueProducer(allocate=lambda: AbstractValue.Make(None),
+            "ik solution", ValueProducer(allocate=python_value,
                                          calc=self._calc_solution),
             {self.time_ticket(), self.all_input_ports_ticket(), self.xd_ticket()})
         deps = {self._solution.ticket()}
