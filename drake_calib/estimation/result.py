@@ -11,6 +11,7 @@ import dataclasses
 
 import numpy as np
 
+from drake_calib.estimation.chi2 import chi2_ppf
 from drake_calib.estimation.identifiability import RANK_TOL, Identifiability
 from drake_calib.model.kinematic_model import KinematicModel
 
@@ -188,12 +189,6 @@ def finish(method, status, message, problem, e, identified, iterations, cost0, i
         pose_weights=pw, outliers=outliers, time_s=time_s, split=split,
         row_mask=problem.mask.copy(), kind=problem.observation.kind, effective_parameters=edf,
         prior_sigma=np.where(problem.has_prior(), problem.prior_sigma, np.inf))
-
-
-def chi2_ppf(p: float, dof) -> np.ndarray:
-    """The χ² quantile (:mod:`drake_calib.estimation.chi2`: scipy.stats is not imported)."""
-    from drake_calib.estimation.chi2 import chi2_ppf as ppf
-    return ppf(p, dof)
 
 
 def predicted_tool_std(model: KinematicModel, covariance: np.ndarray, q, e) -> np.ndarray:
